@@ -71,10 +71,11 @@ def unit_costs(cfg, x, y, rc, rp):
     for r in range(2 * n):
         ab0[r, tri.hb] += 1e-6 * max(ab0[r, tri.hb], 1e-12) + 1e-9
     work = ab0.copy()
+    first = np.zeros(2 * n, np.int64)
 
     def fac():
         work[:] = ab0
-        band_cholesky(work, 2 * n, tri.hb, PIVOT_RTOL)
+        band_cholesky(work, 2 * n, tri.hb, PIVOT_RTOL, first)
 
     def copy():
         work[:] = ab0
@@ -83,7 +84,7 @@ def unit_costs(cfg, x, y, rc, rp):
 
     def sol():
         b[:] = g
-        band_solve(work, 2 * n, tri.hb, b)
+        band_solve(work, 2 * n, tri.hb, b, first)
 
     def chk():
         delaunay_still_valid(x, y, tri.triangles, tri.quads, tri.hull, float(np.mean(rp)))

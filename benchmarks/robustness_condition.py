@@ -23,5 +23,5 @@ for ratio in [1e5, 1e9, 1e11, 1e13, 1e15, 1e17]:
     L = np.linalg.cholesky(K) if np.all(np.linalg.eigvalsh(K) > 0) else None
     rp = (np.diag(L) ** 2 / np.diag(K)).min() if L is not None else float("nan")
     ab2 = ab.copy()
-    r = band_cholesky(ab2, 2 * n, hb, PIVOT_RTOL)
+    r = band_cholesky(ab2, 2 * n, hb, PIVOT_RTOL, np.zeros(2 * n, np.int64))
     print(f"| {ratio:.0e} | {c1:.2e} | {c2:.2e} | {rp:.2e} | {'factors' if r < 0 else f'mechanism at row {r}'} |")

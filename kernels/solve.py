@@ -2,8 +2,9 @@
 
 The lattice stiffness matrix is sparse with the pattern of the Delaunay graph. With the particles
 numbered by reverse Cuthill-McKee (done at each rebuild of the triangulation), its non-zeros lie in a
-narrow band, and a banded Cholesky factorisation costs ``n_dof * hb^2 / 2`` flops: a few hundred
-microseconds for the paper's section-4 scene, with no allocation and no trip through Python.
+narrow band; its profile (each row from its first non-zero) holds about half of it. A profile
+Cholesky factorisation in 2 x 2 blocks costs ~55 us for the paper's section-4 scene (266 degrees
+of freedom, half-band 51), with no allocation and no trip through Python (docs/performance.md).
 
 Storage: ``ab[i, hb - (i - j)] = K[i, j]`` for ``j = i - hb .. i`` (row ``i`` of the lower band, the
 diagonal in the last column), so that the inner products of the factorisation run over contiguous,
@@ -29,47 +30,112 @@ _FAST = {"reassoc", "contract", "arcp"}
 
 
 @njit(cache=True, fastmath=_FAST)
-def band_cholesky(ab, n, hb, rtol):
-    """Factor the SPD band matrix in place (``ab`` becomes L). Returns -1, or the failing row."""
-    for i in range(n):
-        j0 = i - hb if i - hb > 0 else 0
-        oi = hb - i  # ab[i, oi + j] = K[i, j]
-        ri = ab[i]
-        for j in range(j0, i + 1):
-            oj = hb - j
-            rj = ab[j]
-            s = ri[oi + j]
-            p0 = j0 if j0 > j - hb else j - hb
-            acc = 0.0
-            for p in range(p0, j):
-                acc += ri[oi + p] * rj[oj + p]
-            s -= acc
-            if j == i:
-                diag = ab[i, hb]
-                if not (s > rtol * diag) or not (diag > 0.0):
-                    return i
-                ab[i, hb] = math.sqrt(s)
-            else:
-                ab[i, oi + j] = s / ab[j, hb]
+def band_cholesky(ab, n, hb, rtol, first):
+    """Factor the SPD band matrix in place (``ab`` becomes L). Returns -1, or the failing row.
+
+    The lattice layout: ``n`` even (the x and y degrees of freedom of a particle are rows ``2k`` and
+    ``2k + 1``) and ``hb`` odd (``2 m + 1`` for particles at most ``m`` apart in the band order).
+    Rows are factored two at a time against columns two at a time (2 x 2 register blocks: four
+    inner products share their loads), and each pair of rows starts at its first non-zero
+    ("skyline" or profile): fill-in never reaches left of it, so the zeros of the band before it
+    are skipped exactly. With reverse Cuthill-McKee the profile holds about half the band's
+    entries, and the factorisation costs ~0.4 of the band's ``n hb^2 / 2`` flops.
+    ``first[r]`` (int64, length ``n``) receives the first column of row ``r``'s profile, for
+    :func:`band_solve`.
+    """
+    if n % 2 != 0 or hb % 2 != 1:
+        raise ValueError("band_cholesky: n must be even and hb odd (two dofs per particle)")
+    for a in range(0, n, 2):
+        b = a + 1
+        ra = ab[a]
+        rb = ab[b]
+        oa = hb - a  # ra[oa + j] = K[a, j]
+        ob = hb - b
+        if a >= hb and ra[0] != 0.0:
+            raise ValueError("band_cholesky: K[2k, 2k - hb] != 0: not two dofs per particle")
+        lo = a - hb + 1 if a - hb + 1 > 0 else 0  # even: the first column of both rows' band
+        f = a
+        for j in range(lo, a):
+            if ra[oa + j] != 0.0 or rb[ob + j] != 0.0:
+                f = j - (j & 1)
+                break
+        first[a] = f
+        first[b] = f
+        for c in range(f, a, 2):
+            d = c + 1
+            rc = ab[c]
+            rd = ab[d]
+            oc = hb - c
+            od = hb - d
+            fc = first[c]
+            p0 = f if f > fc else fc
+            sac = 0.0
+            sad = 0.0
+            sbc = 0.0
+            sbd = 0.0
+            for p in range(p0, c):
+                xa = ra[oa + p]
+                xb = rb[ob + p]
+                yc = rc[oc + p]
+                yd = rd[od + p]
+                sac += xa * yc
+                sad += xa * yd
+                sbc += xb * yc
+                sbd += xb * yd
+            lac = (ra[oa + c] - sac) / rc[hb]
+            lbc = (rb[ob + c] - sbc) / rc[hb]
+            ldc = rd[od + c]
+            ra[oa + c] = lac
+            rb[ob + c] = lbc
+            ra[oa + d] = (ra[oa + d] - sad - lac * ldc) / rd[hb]
+            rb[ob + d] = (rb[ob + d] - sbd - lbc * ldc) / rd[hb]
+        # the 2 x 2 diagonal block
+        saa = 0.0
+        sba = 0.0
+        sbb = 0.0
+        for p in range(f, a):
+            xa = ra[oa + p]
+            xb = rb[ob + p]
+            saa += xa * xa
+            sba += xb * xa
+            sbb += xb * xb
+        diag = ra[hb]
+        s = diag - saa
+        if not (s > rtol * diag) or not (diag > 0.0):
+            return a
+        laa = math.sqrt(s)
+        ra[hb] = laa
+        lba = (rb[ob + a] - sba) / laa
+        rb[ob + a] = lba
+        diag = rb[hb]
+        s = diag - sbb - lba * lba
+        if not (s > rtol * diag) or not (diag > 0.0):
+            return b
+        rb[hb] = math.sqrt(s)
     return -1
 
 
 @njit(cache=True, fastmath=_FAST)
-def band_solve(ab, n, hb, b):
-    """Solve ``L L^T x = b`` in place in ``b`` with the factor from :func:`band_cholesky`."""
+def band_solve(ab, n, hb, x, first):
+    """Solve ``L L^T y = x`` in place in ``x`` with the factor and profile of :func:`band_cholesky`.
+
+    Forward by rows of L, backward by columns of L^T (rows of L again): both sweep contiguous
+    memory over each row's profile only.
+    """
     for i in range(n):
-        s = b[i]
-        j0 = i - hb if i - hb > 0 else 0
         oi = hb - i
-        for j in range(j0, i):
-            s -= ab[i, oi + j] * b[j]
-        b[i] = s / ab[i, hb]
+        ri = ab[i]
+        acc = 0.0
+        for j in range(first[i], i):
+            acc += ri[oi + j] * x[j]
+        x[i] = (x[i] - acc) / ri[hb]
     for i in range(n - 1, -1, -1):
-        s = b[i]
-        j1 = i + hb if i + hb < n - 1 else n - 1
-        for j in range(i + 1, j1 + 1):
-            s -= ab[j, hb - j + i] * b[j]
-        b[i] = s / ab[i, hb]
+        ri = ab[i]
+        xi = x[i] / ri[hb]
+        x[i] = xi
+        oi = hb - i
+        for j in range(first[i], i):
+            x[j] -= ri[oi + j] * xi
 
 
 def band_to_dense(ab, hb):

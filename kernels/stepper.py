@@ -119,7 +119,7 @@ def geometric_type(d, rc_sum, rp_sum):
 def _newton(
     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
     ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
-    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
+    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first,
 ):
     """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref).
 
@@ -225,7 +225,7 @@ def _newton(
         res_prev = res
         if with_k:
             constrain(ab, hb, g, fixed)
-            bad = band_cholesky(ab, ndof, hb, PIVOT_RTOL)
+            bad = band_cholesky(ab, ndof, hb, PIVOT_RTOL, first)
             if bad >= 0:
                 fac[0] = 0
                 return 1, bad, res, fref
@@ -234,7 +234,7 @@ def _newton(
                 fixed_f[r] = fixed[r]
         for r in range(ndof):
             du[r] = 0.0 if fixed[r] else g[r]
-        band_solve(ab, ndof, hb, du)
+        band_solve(ab, ndof, hb, du, first)
         dn = 0.0
         un = 0.0
         for i in range(n):
@@ -287,6 +287,8 @@ def run_steps(
     released = np.zeros(n, np.int64)
     sfx = np.empty(n, np.int64)
     sfy = np.empty(n, np.int64)
+    first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
+    fac[0] = 0  # a factor kept from an earlier call has lost its profile
     stol = 1e-6 * scale
     ctol = 1e-9 * scale
     lscale = max(width, h0)
@@ -346,7 +348,7 @@ def run_steps(
                 status, its, res, fref = _newton(
                     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
                     fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
-                    du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
+                    du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first,
                 )
                 if status == 1:
                     break

@@ -120,9 +120,10 @@ def test_newton_correction_against_dense_solve():
     free = ~fixed
     expect = np.linalg.solve(K[np.ix_(free, free)], g[free])
     constrain(ab, tri.hb, g, fixed)
-    assert band_cholesky(ab, 2 * n, tri.hb, PIVOT_RTOL) == -1
+    first = np.zeros(2 * n, np.int64)
+    assert band_cholesky(ab, 2 * n, tri.hb, PIVOT_RTOL, first) == -1
     du = g.copy()
-    band_solve(ab, 2 * n, tri.hb, du)
+    band_solve(ab, 2 * n, tri.hb, du, first)
     # both are direct solves of the same SPD system: agreement to round-off times its condition
     cond = np.linalg.cond(K[np.ix_(free, free)])
     np.testing.assert_allclose(du[free], expect, rtol=0, atol=1e-14 * cond * np.abs(expect).max())

@@ -303,7 +303,7 @@ def test_cholesky_accepts_stiff_but_solvable_lattices(ratio):
     ks = 65.0
     kv = ks * math.pi / ratio
     ab, hb, n = stiff_lattice(ks, kv)
-    assert band_cholesky(ab, 2 * n, hb, PIVOT_RTOL) == -1
+    assert band_cholesky(ab, 2 * n, hb, PIVOT_RTOL, np.zeros(2 * n, np.int64)) == -1
 
 
 def test_virtual_stiffness_regularised_below_the_pivot_test():

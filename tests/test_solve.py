@@ -1,4 +1,8 @@
-"""Banded Cholesky (kernels/solve.py) against dense numpy.linalg on random SPD band matrices."""
+"""Profile Cholesky (kernels/solve.py) against dense numpy.linalg on random SPD band matrices.
+
+The matrices have the lattice's layout: two degrees of freedom per node, nodes coupled up to ``m``
+apart in the band order (half-band ``hb = 2 m + 1`` degrees of freedom), rows of unequal profile.
+"""
 
 import numpy as np
 import pytest
@@ -15,55 +19,88 @@ def _to_band(A, hb):
     return ab
 
 
-def _random_band_spd(n, hb, rng, ratio=1.0):
-    B = np.zeros((n, n))
-    for i in range(n):
-        for j in range(max(0, i - hb), i + 1):
-            B[i, j] = rng.normal()
-    A = B @ B.T  # bandwidth 2 hb
-    A += n * np.eye(n)
+def _random_lattice_spd(nodes, m, rng, ratio=1.0, density=0.5):
+    """SPD, 2 x 2 blocks, node couplings drawn at random within ``m`` of each other (a profile)."""
+    n = 2 * nodes
+    A = np.zeros((n, n))
+    for a in range(nodes):
+        for b in range(max(0, a - m), a):
+            if rng.random() < density:  # a bar between nodes a and b: k n n^T
+                t = rng.uniform(0, np.pi)
+                v = np.array([np.cos(t), np.sin(t)])
+                blk = np.exp(rng.normal()) * np.outer(v, v)
+                for r, c, sg in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
+                    A[2 * r : 2 * r + 2, 2 * c : 2 * c + 2] += sg * blk
+    A += 0.1 * np.eye(n)  # supports: positive definite
     if ratio != 1.0:
         s = np.exp(rng.uniform(0, np.log(ratio), n))
         A = A * np.sqrt(np.outer(s, s))
     return A
 
 
-@pytest.mark.parametrize("n,hb", [(1, 1), (5, 1), (30, 4), (60, 9)])
-def test_band_solve_matches_dense(n, hb):
-    rng = np.random.default_rng(n)
-    A = _random_band_spd(n, (hb + 1) // 2, rng)
+@pytest.mark.parametrize("nodes,m", [(1, 0), (3, 1), (15, 2), (30, 5), (40, 12)])
+def test_factor_and_solve_match_dense(nodes, m):
+    rng = np.random.default_rng(nodes)
+    n, hb = 2 * nodes, 2 * m + 1
+    A = _random_lattice_spd(nodes, m, rng)
     ab = _to_band(A, hb)
-    assert band_cholesky(ab, n, hb, PIVOT_RTOL) == -1
+    first = np.zeros(n, np.int64)
+    assert band_cholesky(ab, n, hb, PIVOT_RTOL, first) == -1
+    L = np.linalg.cholesky(A)
+    # the factor of a well conditioned matrix (shift 0.1 against O(1) bar stiffnesses):
+    # entries agree to round-off; every entry of L left of a row's profile is zero
+    for i in range(n):
+        assert np.all(L[i, : first[i]] == 0.0) or np.abs(L[i, : first[i]]).max() < 1e-12
+        for j in range(max(first[i], i - hb), i + 1):
+            assert ab[i, hb - (i - j)] == pytest.approx(L[i, j], rel=1e-9, abs=1e-11)
     b = rng.normal(size=n)
     x = b.copy()
-    band_solve(ab, n, hb, x)
-    # the matrices are well conditioned (diagonal shift n): 1e-10 is round-off with margin
+    band_solve(ab, n, hb, x, first)
+    # round-off with margin: the condition number is below ~1e3
     np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
 
 
-def test_band_solve_stiffness_ratio_1e9():
+def test_stiffness_ratio_1e9():
     """Row scales spread over nine decades (core : virtual 1e9): the solve stays accurate."""
     rng = np.random.default_rng(7)
-    n, hb = 40, 6
-    A = _random_band_spd(n, hb // 2, rng, ratio=1e9)
+    nodes, m = 20, 3
+    n, hb = 2 * nodes, 2 * m + 1
+    A = _random_lattice_spd(nodes, m, rng, ratio=1e9)
     ab = _to_band(A, hb)
-    assert band_cholesky(ab, n, hb, PIVOT_RTOL) == -1
+    first = np.zeros(n, np.int64)
+    assert band_cholesky(ab, n, hb, PIVOT_RTOL, first) == -1
     b = A @ rng.normal(size=n)
     x = b.copy()
-    band_solve(ab, n, hb, x)
+    band_solve(ab, n, hb, x, first)
     # symmetric diagonal scaling leaves the scaled condition number small, so the backward error is
     # at round-off: compare residuals relative to |A||x|
     r = A @ x - b
     assert np.linalg.norm(r) <= 1e-10 * np.linalg.norm(A) * np.linalg.norm(x)
 
 
-def test_band_cholesky_flags_mechanism():
+def test_flags_mechanism():
     """A matrix with a zero-stiffness degree of freedom is reported singular at that row."""
     A = np.diag([2.0, 1.0, 0.0, 3.0])
     A[0, 1] = A[1, 0] = 0.5
-    ab = _to_band(A, 1)
-    assert band_cholesky(ab, 4, 1, PIVOT_RTOL) == 2
-    # two rows that are the same degree of freedom twice (rank-deficient pair)
+    first = np.zeros(4, np.int64)
+    assert band_cholesky(_to_band(A, 3), 4, 3, PIVOT_RTOL, first) == 2
+    # the y row repeats the x row (a rank-deficient pair)
     A = np.array([[1.0, 1.0], [1.0, 1.0]])
-    ab = _to_band(A, 1)
-    assert band_cholesky(ab, 2, 1, PIVOT_RTOL) == 1
+    assert band_cholesky(_to_band(A, 1), 2, 1, PIVOT_RTOL, first) == 1
+    # a mechanism in the second row of a pair, with a coupling to the row before
+    A = _random_lattice_spd(4, 1, np.random.default_rng(3))
+    A[5, :] = A[4, :] * 2.0
+    A[:, 5] = A[:, 4] * 2.0  # y of node 2 moves with x of node 2: singular
+    assert band_cholesky(_to_band(A, 3), 8, 3, PIVOT_RTOL, np.zeros(8, np.int64)) == 5
+
+
+def test_refuses_a_layout_it_does_not_handle():
+    first = np.zeros(4, np.int64)
+    with pytest.raises(ValueError, match="even"):
+        band_cholesky(np.ones((3, 2)), 3, 1, PIVOT_RTOL, first)
+    with pytest.raises(ValueError, match="even"):
+        band_cholesky(np.ones((4, 3)), 4, 2, PIVOT_RTOL, first)
+    A = np.eye(4) * 4.0
+    A[2, 1] = A[1, 2] = 1.0  # hb = 1 would split particle pairs: x of 1 coupled to y of 0 only
+    with pytest.raises(ValueError, match="two dofs"):
+        band_cholesky(_to_band(A, 1), 4, 1, PIVOT_RTOL, first)
