@@ -3,6 +3,10 @@
 Run: ``python benchmarks/bench_laws.py``. Prints ns per call for each regime (the binder geometry
 solve dominates; virtual bars cost almost nothing). The envelope regime (past the redistribution
 cap, near core contact) is ~50x slower than a plain binder bar, so it is timed on 2e4 calls.
+
+A second table times the binder geometry alone (``kernels.contact.binder_contact_warm``, with the
+pair's envelope peak given, as the assembly does): a cold angle solve against one started from the
+angle solved at a distance 1e-4 (one time step) or 1e-7 (one Newton iteration) relative away.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import time
 import numpy as np
 from numba import njit
 
+from kernels.contact import binder_contact_warm, envelope_peak
 from kernels.laws import bar_force
 
 N_CALLS = 1_000_000
@@ -42,6 +47,58 @@ CASES = {
 }
 
 
+# distances per regime in the geometry loop; the guesses are solved beforehand, outside the timing
+N_POINTS = 1000
+GEOMETRY_CALLS = 200_000
+PERTURBATIONS = (1e-4, 1e-7)
+
+
+@njit(cache=True)
+def _guesses(d, r1, r2, d_peak, lc_peak):
+    w = np.empty(d.shape[0])
+    for k in range(d.shape[0]):
+        w[k] = binder_contact_warm(d[k], r1, r2, d_peak, lc_peak, -1.0)[3]
+    return w
+
+
+@njit(cache=True)
+def _geometry_loop(n, d, w_guess, rel, r1, r2, d_peak, lc_peak):
+    """n calls at d (1 + rel), started from w_guess (the angles at d; all -1 for a cold solve)."""
+    acc = 0.0
+    m = d.shape[0]
+    for k in range(n):
+        i = k % m
+        lc, dlc, _, w = binder_contact_warm(d[i] * (1.0 + rel), r1, r2, d_peak, lc_peak, w_guess[i])
+        acc += lc + dlc + w
+    return acc
+
+
+def _median_ns(calls, *args):
+    """Median ns per call of ``_geometry_loop(calls, *args)`` over REPEATS runs."""
+    _geometry_loop(10, *args)  # compile / warm
+    times = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        _geometry_loop(calls, *args)
+        times.append(time.perf_counter() - t0)
+    return np.median(times) / calls * 1e9
+
+
+def geometry_table():
+    """Median ns per ``binder_contact_warm`` call: cold, and warm from d perturbed by 1e-4, 1e-7."""
+    head = "".join(f"{'warm ' + format(p, '.0e'):>12s}" for p in PERTURBATIONS)
+    print(f"\n{'binder geometry (ns/call)':40s} {'cold':>10s}{head}")
+    for name, (_, d0, spread, _, _, rp_i, rp_j) in CASES.items():
+        d_peak, lc_peak = envelope_peak(rp_i, rp_j)
+        d = d0 + spread * (np.arange(N_POINTS) / N_POINTS - 0.5)
+        guess = _guesses(d, rp_i, rp_j, d_peak, lc_peak)
+        cold = np.full(N_POINTS, -1.0)
+        pair = (rp_i, rp_j, d_peak, lc_peak)
+        row = [_median_ns(GEOMETRY_CALLS, d, cold, 1e-4, *pair)]
+        row += [_median_ns(GEOMETRY_CALLS, d, guess, rel, *pair) for rel in PERTURBATIONS]
+        print(f"{name:40s} {row[0]:10.1f}" + "".join(f"{x:12.1f}" for x in row[1:]))
+
+
 def main():
     for name, (calls, *args) in CASES.items():
         _loop(10, *args)  # compile / warm
@@ -51,6 +108,7 @@ def main():
             _loop(calls, *args)
             times.append(time.perf_counter() - t0)
         print(f"{name:40s} {np.median(times) / calls * 1e9:10.1f} ns/call  ({calls} calls)")
+    geometry_table()
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ __all__ = [
     "raw_contact_length",
     "binder_contact",
     "binder_contact_cached",
+    "binder_contact_warm",
     "envelope_peak",
     "binder_contact_length",
     "effective_binder_area",
@@ -62,6 +63,10 @@ _D_PEAK_RTOL = 1e-8
 # cap give lc = 2R exactly, whose computed slope is rounding noise of either sign.
 _FLAT_SLOPE = 1e-9
 _MAX_ITER = 200
+# Largest angle step [rad] applied to sin/cos(w/2) by a Taylor-series rotation (_sin_cos_small).
+_ROTATE_MAX = 0.25
+# Below this relative Newton step the quadratic error estimate f''/(2f') step^2 is trusted.
+_NEWTON_ASYMPTOTIC = 1e-6
 
 
 @njit(cache=True)
@@ -74,15 +79,15 @@ def _x_minus_sin(x):
     if abs(x) >= 1.0:
         return x - math.sin(x)
     x2 = x * x
-    s = 1.0 - x2 / 342.0
-    s = 1.0 - x2 / 272.0 * s
-    s = 1.0 - x2 / 210.0 * s
-    s = 1.0 - x2 / 156.0 * s
-    s = 1.0 - x2 / 110.0 * s
-    s = 1.0 - x2 / 72.0 * s
-    s = 1.0 - x2 / 42.0 * s
-    s = 1.0 - x2 / 20.0 * s
-    return x * x2 / 6.0 * s
+    s = 1.0 - x2 * (1.0 / 342.0)
+    s = 1.0 - x2 * (1.0 / 272.0) * s
+    s = 1.0 - x2 * (1.0 / 210.0) * s
+    s = 1.0 - x2 * (1.0 / 156.0) * s
+    s = 1.0 - x2 * (1.0 / 110.0) * s
+    s = 1.0 - x2 * (1.0 / 72.0) * s
+    s = 1.0 - x2 * (1.0 / 42.0) * s
+    s = 1.0 - x2 * (1.0 / 20.0) * s
+    return x * x2 * (1.0 / 6.0) * s
 
 
 @njit(cache=True)
@@ -239,66 +244,206 @@ def redistribution_cap(d_mm, r1_mm, r2_mm):
 
 
 @njit(cache=True)
-def _solve_angle(th1, th2, d, r1, r2, target):
-    """Solve G(w) = target on the valid range; returns (w, capped, binding disk 0 = i, 1 = j).
+def _sin_cos_small(x):
+    """``(sin x, cos x)`` by Taylor series for ``|x| <= _ROTATE_MAX / 2`` (no libm call).
 
-    G increases on [0, w_max] (dG/dw = (r1 m_i + r2 m_j) sin(w/2) > 0 there). Safeguarded Newton
-    on the bracket [lo, hi]: an iterate that violates a tangency margin is treated like an
-    overshoot (it becomes hi; the next iterate is a Newton step on that margin). If the bracket
-    closes on a point where G is still short of the target, the root lies beyond the cap:
-    w = w_max, the first root of the two margins.
+    Terms to x^13 and x^14: the first dropped ones are below 0.125^15 / 15! = 2e-26 (sin) and
+    0.125^16 / 16! = 1e-27 (cos), far below the double precision epsilon of the result.
     """
-    s = th1 + th2
-    if target <= 0.0:
-        return 0.0, False, -1
+    x2 = x * x
+    s = 1.0 - x2 * (1.0 / 156.0)
+    s = 1.0 - x2 * (1.0 / 110.0) * s
+    s = 1.0 - x2 * (1.0 / 72.0) * s
+    s = 1.0 - x2 * (1.0 / 42.0) * s
+    s = 1.0 - x2 * (1.0 / 20.0) * s
+    s = 1.0 - x2 * (1.0 / 6.0) * s
+    c = 1.0 - x2 * (1.0 / 182.0)
+    c = 1.0 - x2 * (1.0 / 132.0) * c
+    c = 1.0 - x2 * (1.0 / 90.0) * c
+    c = 1.0 - x2 * (1.0 / 56.0) * c
+    c = 1.0 - x2 * (1.0 / 30.0) * c
+    c = 1.0 - x2 * (1.0 / 12.0) * c
+    c = 1.0 - x2 * 0.5 * c
+    return x * s, c
+
+
+@njit(cache=True)
+def _half_angle_move(w, sw, cw, wn):
+    """``(sin(wn/2), cos(wn/2))`` from those of ``w/2``: a rotation by a small step, else libm."""
+    step = wn - w
+    if abs(step) <= _ROTATE_MAX:
+        sx, cx = _sin_cos_small(0.5 * step)
+        return sw * cx + cw * sx, cw * cx - sw * sx
+    return math.sin(0.5 * wn), math.cos(0.5 * wn)
+
+
+@njit(cache=True)
+def _frame(d, r1, r2):
+    """Lens angles and their sines and cosines, once per distance (Fig. 10).
+
+    Returns ``th1, th2, h, a, b, s1, c1, s2, c2, sS, cS`` with ``s1 = sin th1 ~ h / r1``,
+    ``c1 = cos th1 ~ a / r1`` (likewise for th2 at centre j, ``b = d - a``) and ``sS, cS`` the sine
+    and cosine of ``S = th1 + th2``. Every angle the construction needs is then ``th + k w / 2``,
+    whose sine and cosine follow from those of ``w / 2`` by the addition formulas: an iteration of
+    the angle solve costs no trigonometric call.
+    """
+    th1, th2, h, a = lens_geometry(d, r1, r2)
+    b = (d * d - (r1 - r2) * (r1 + r2)) / (2.0 * d)  # d - a, as in lens_geometry
+    # normalised by |(a, h)| rather than r1: where one circle nearly contains the other, Heron's h
+    # carries the rounding of d + r2 - r1 (1e-9 relative at the internal tangency clamp), and
+    # these must stay the sine and cosine of the th1 = atan2(h, a) that the lens area uses
+    n1 = 1.0 / math.sqrt(h * h + a * a)
+    n2 = 1.0 / math.sqrt(h * h + b * b)
+    s1, c1 = h * n1, a * n1
+    s2, c2 = h * n2, b * n2
+    return th1, th2, h, a, b, s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
+
+
+@njit(cache=True)
+def _pieces(w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs):
+    """G(w) and the two tangency margins with their first and second w-derivatives, from sin/cos
+    of w/2.
+
+    The same expressions as ``_cusp``, ``_cusp_dw``, ``_margin`` and ``_margin_dw`` (Fig. 10,
+    docs/model-contact.md) with ``sin(S + w)``, ``sin(S + 3w/2)`` and ``sin(th + w/2)`` expanded by
+    the addition formulas. Returns ``G, G', G'', m_i, m_i', m_i'', m_j, m_j', m_j''`` and
+    ``sin(S + w)``, ``cos(S + w)``, ``sin w``, ``cos w``.
+    """
+    sinw = 2.0 * sw * cw
+    cosw = 1.0 - 2.0 * sw * sw
+    ssw = ss * cosw + cs * sinw  # sin(S + w)
+    csw = cs * cosw - ss * sinw  # cos(S + w)
+    rr = r1 * r1 + r2 * r2
+    xms = _x_minus_sin(w) if w < 1.0 else w - sinw
+    g = 2.0 * r1 * r2 * sw * sw * ssw - 0.5 * rr * xms
+    big = 2.0 * r1 * r2 * (ssw * cw + csw * sw) - rr * sw
+    gw = sw * big
+    gww = 0.5 * cw * big + sw * (3.0 * r1 * r2 * (csw * cw - ssw * sw) - 0.5 * rr * cw)
+    p1 = s1 * cw + c1 * sw  # sin(th1 + w/2)
+    q1 = c1 * cw - s1 * sw  # cos(th1 + w/2)
+    p2 = s2 * cw + c2 * sw
+    q2 = c2 * cw - s2 * sw
+    mi = 2.0 * r2 * ssw * cw - d * p1
+    mi_w = 2.0 * r2 * csw * cw - r2 * ssw * sw - 0.5 * d * q1
+    mj = 2.0 * r1 * ssw * cw - d * p2
+    mj_w = 2.0 * r1 * csw * cw - r1 * ssw * sw - 0.5 * d * q2
+    mi_ww = -2.5 * r2 * ssw * cw - 2.0 * r2 * csw * sw + 0.25 * d * p1
+    mj_ww = -2.5 * r1 * ssw * cw - 2.0 * r1 * csw * sw + 0.25 * d * p2
+    return g, gw, gww, mi, mi_w, mi_ww, mj, mj_w, mj_ww, ssw, csw, sinw, cosw
+
+
+@njit(cache=True)
+def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
+    """Solve for the redistribution angle; returns ``(w, sin(w/2), cos(w/2), binding)``.
+
+    ``binding`` is -1 when ``G(w) = target`` holds (uncapped), 0 or 1 when the cap binds (the
+    tangency margin of disk i or j is 0 at ``w``).
+
+    The answer ``w* = min(w_G, w_max)`` (``w_G``: root of ``G = target``, increasing on
+    [0, w_max]; ``w_max``: first root of either margin) is the single sign change on
+    ``(0, pi - max th)`` of ``psi = min(target - G, m_i, m_j)``: all three are positive before
+    ``w*``; past it, ``target - G < 0`` up to ``w_max`` and a margin is negative from ``w_max`` on
+    (each margin has a single root there, docs/model-contact.md). Safeguarded Newton on ``psi``:
+    each iterate narrows the bracket by the sign of ``psi``, the next one is the first root that
+    the three Newton steps predict, a step that leaves the bracket is replaced by bisection.
+    Converged when that step is below 1e-12 relative, or is below 1e-6 relative and leaves a
+    Newton error ``|f''/(2f')| step^2`` below 1e-13 relative; the step is then applied. Near the root the steps are small and the half-angle sine and cosine are moved by
+    a rotation instead of a libm call. ``w_guess`` in ``(0, pi - max th)`` starts the iteration
+    there (a warm start: the angle of the same pair a little earlier); otherwise it starts from the
+    quadratic estimate G ~ r1 r2 sin(S) w^2 / 2.
+    """
     lo = 0.0
-    w_hi = math.pi - max(th1, th2)  # both margins are negative there (docs/model-contact.md)
-    hi = w_hi
-    # quadratic start: G ~ r1 r2 sin(s) w^2 / 2
-    w = math.sqrt(2.0 * target / (r1 * r2 * max(math.sin(s), 1e-300)))
-    if not (lo < w < hi):
-        w = 0.5 * (lo + hi)
+    hi = math.pi - max(th1, th2)  # both margins are negative there (docs/model-contact.md)
+    if 0.0 < w_guess < hi:
+        w = w_guess
+    else:
+        w = math.sqrt(2.0 * target / (r1 * r2 * max(ss, 1e-300)))
+        if not (lo < w < hi):
+            w = 0.5 * (lo + hi)
+    sw, cw = math.sin(0.5 * w), math.cos(0.5 * w)
+    binding = -1
     for _ in range(_MAX_ITER):
-        mi = _margin(w, th1, s, d, r2)
-        mj = _margin(w, th2, s, d, r1)
-        if mi < 0.0 or mj < 0.0:
-            # beyond the cap: a Newton step on the violated margin lands next to w_max
+        g, gw, gww, mi, mi_w, mi_ww, mj, mj_w, mj_ww, _, _, _, _ = _pieces(
+            w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs
+        )
+        f = target - g
+        if f == 0.0 and mi >= 0.0 and mj >= 0.0:
+            return w, sw, cw, -1
+        if f < 0.0 or mi < 0.0 or mj < 0.0:
             hi = w
-            if mi < mj:
-                wn = w - mi / _margin_dw(w, th1, s, d, r2)
-            else:
-                wn = w - mj / _margin_dw(w, th2, s, d, r1)
-            if not (lo < wn < hi):
-                wn = 0.5 * (lo + hi)
         else:
-            g = _cusp(w, s, r1, r2) - target
-            if g == 0.0:
-                return w, False, -1
-            if g < 0.0:
-                lo = w
-            else:
-                hi = w
-            gw = _cusp_dw(w, s, r1, r2)
-            wn = w - g / gw if gw > 0.0 else 0.5 * (lo + hi)
-            if not (lo < wn < hi):
-                wn = 0.5 * (lo + hi)
-            elif g > 0.0 and abs(wn - w) <= _W_RTOL * wn:
-                return wn, False, -1  # Newton converged from above (valid side)
-        if abs(wn - w) <= _W_RTOL * wn or hi - lo <= _W_RTOL * hi:
-            w = wn
-            break
+            lo = w
+        # first root predicted by the Newton steps of the three pieces (each piece falls through
+        # its root, so only a negative slope predicts one); curv = |f'' / (2 f')| of that piece
+        wn = math.inf
+        piece = -2
+        curv = math.inf
+        if gw > 0.0:
+            wn, piece, curv = w + f / gw, -1, abs(0.5 * gww / gw)
+        if mi_w < 0.0 and w - mi / mi_w < wn:
+            wn, piece, curv = w - mi / mi_w, 0, abs(0.5 * mi_ww / mi_w)
+        if mj_w < 0.0 and w - mj / mj_w < wn:
+            wn, piece, curv = w - mj / mj_w, 1, abs(0.5 * mj_ww / mj_w)
+        # converged (tested first: at the root the step can round to 0, wn = w = lo or hi) when
+        # the step is below the tolerance or, for a small step, when the Newton error left after
+        # it, curv * step^2 (+ O(step^3), negligible below 1e-6 relative), is 10x below it
+        step = abs(wn - w)
+        if lo <= wn <= hi and (
+            step <= _W_RTOL * wn
+            or (step <= _NEWTON_ASYMPTOTIC * wn and curv * step * step <= 0.1 * _W_RTOL * wn)
+        ):
+            sw, cw = _half_angle_move(w, sw, cw, wn)
+            return wn, sw, cw, piece
+        if not (lo < wn < hi):
+            wn, piece = 0.5 * (lo + hi), -2
+        sw, cw = _half_angle_move(w, sw, cw, wn)
         w = wn
-    if (
-        _margin(w, th1, s, d, r2) >= 0.0
-        and _margin(w, th2, s, d, r1) >= 0.0
-        and abs(_cusp(w, s, r1, r2) - target) <= 1e-11 * target  # w to 1e-12: G to ~3e-12
-    ):
-        return w, False, -1
-    wi = _margin_root(th1, s, d, r2, w_hi)
-    wj = _margin_root(th2, s, d, r1, w_hi)
-    if wi <= wj:
-        return wi, True, 0
-    return wj, True, 1
+        if piece != -2:
+            binding = piece
+        if hi - lo <= _W_RTOL * hi:
+            break
+    return w, sw, cw, binding
+
+
+@njit(cache=True)
+def _raw_warm(d, r1, r2, w_guess):
+    """``raw_contact_length`` plus the angle: ``(lc, dlc/dd, capped, w)`` (Fig. 10)."""
+    th1, th2, h, a, b, s1, c1, s2, c2, ss, cs = _frame(d, r1, r2)
+    target = 0.25 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
+    if target <= 0.0:
+        w, sw, cw, binding = 0.0, 0.0, 1.0, -1
+    else:
+        w, sw, cw, binding = _solve_angle(
+            d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess
+        )
+    _, gw, _, _, mi_w, _, _, mj_w, _, ssw, csw, sinw, cosw = _pieces(
+        w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs
+    )
+    # implicit differentiation (docs/model-contact.md): d(th)/dd from r1 cos th1 + r2 cos th2 = d
+    # and r1 sin th1 = r2 sin th2 = h
+    dth1 = -b / (h * d)
+    dth2 = -a / (h * d)
+    ds = -1.0 / h
+    if binding < 0:
+        if gw > 0.0:
+            gs = 2.0 * r1 * r2 * sw * sw * csw
+            dw = (-h - gs * ds) / gw  # dA1/dd = -2h, so d(A1/2)/dd = -h
+        else:
+            dw = 0.0  # w underflowed to 0 (overlap below ~1e-100 of the radii): chord only
+    else:
+        if binding == 0:
+            s_own, c_own, dth_own, r_other, m_w = s1, c1, dth1, r2, mi_w
+        else:
+            s_own, c_own, dth_own, r_other, m_w = s2, c2, dth2, r1, mj_w
+        m_s = 2.0 * r_other * csw * cw
+        m_th = -d * (c_own * cw - s_own * sw)  # -d cos(th_own + w/2)
+        m_d = -(s_own * cw + c_own * sw)  # -sin(th_own + w/2)
+        dw = -(m_s * ds + m_th * dth_own + m_d) / m_w
+    sp1, cp1 = s1 * cosw + c1 * sinw, c1 * cosw - s1 * sinw  # sin, cos of th1 + w
+    sp2, cp2 = s2 * cosw + c2 * sinw, c2 * cosw - s2 * sinw
+    lc = r1 * sp1 + r2 * sp2
+    dlc = r1 * cp1 * (dth1 + dw) + r2 * cp2 * (dth2 + dw)
+    return lc, dlc, binding >= 0, w
 
 
 @njit(cache=True)
@@ -321,9 +466,7 @@ def redistribution_angle(d_mm, r1_mm, r2_mm):
         return 0.0, False
     if d <= abs(r1 - r2):
         return 0.0, True
-    th1, th2, _, _ = lens_geometry(d, r1, r2)
-    target = 0.25 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
-    w, capped, _ = _solve_angle(th1, th2, d, r1, r2, target)
+    _, _, capped, w = _raw_warm(d, r1, r2, -1.0)
     return w, capped
 
 
@@ -341,11 +484,7 @@ def raw_contact_length(d_mm, r1_mm, r2_mm):
         G(w) = A1/2, or of the binding tangency margin when capped; docs/model-contact.md).
     capped : bool
     """
-    d, r1, r2 = d_mm, r1_mm, r2_mm
-    th1, th2, h, a = lens_geometry(d, r1, r2)
-    target = 0.25 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
-    w, capped, binding = _solve_angle(th1, th2, d, r1, r2, target)
-    lc, dlc, _ = _length_and_slope(d, r1, r2, th1, th2, h, a, w, capped, binding)
+    lc, dlc, capped, _ = _raw_warm(d_mm, r1_mm, r2_mm, -1.0)
     return lc, dlc, capped
 
 
@@ -496,23 +635,59 @@ def binder_contact(d_mm, r1_mm, r2_mm):
     capped : bool
         True when the redistribution cap or the envelope binds.
     """
+    lc, dlc, capped, _ = binder_contact_warm(d_mm, r1_mm, r2_mm, -1.0, 0.0, -1.0)
+    return lc, dlc, capped
+
+
+@njit(cache=True)
+def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
+    """``binder_contact_cached`` that also returns the angle and can start from a known one.
+
+    The bar laws evaluate the same pair again and again at distances that differ by ~1e-4
+    relative between time steps and ~1e-7 between Newton iterations: the angle ``w`` of the
+    previous evaluation then starts the angle solve next to its root.
+
+    Parameters
+    ----------
+    d_mm, r1_mm, r2_mm : float
+        Centre distance and the two total radii [mm].
+    d_peak, lc_peak : float
+        The pair's envelope peak (:func:`envelope_peak`); ``d_peak < 0``: none or not known (then
+        it is searched for as needed, as in :func:`binder_contact`).
+    w_guess : float
+        Start of the angle solve [rad], typically the ``w`` this function returned for the same
+        pair before; ``< 0`` (or 0, or outside the solve's bracket) for a cold start. Any guess
+        gives the same root: the solve keeps its bracket and safeguards (``_solve_angle``).
+
+    Returns
+    -------
+    lc_mm, dlc_dd : float
+        Contact length [mm] and its d-derivative [-] (Fig. 10, after the envelope).
+    capped : bool
+        True when the redistribution cap or the envelope binds.
+    w : float
+        The solved redistribution angle [rad]; -1 where no angle is solved (no overlap, envelope
+        hold, one circle inside the other).
+    """
     d, r1, r2 = d_mm, r1_mm, r2_mm
     rs = r1 + r2
     if d >= rs:
-        return 0.0, 0.0, False
+        return 0.0, 0.0, False, -1.0
+    if d_peak > 0.0 and d < d_peak:
+        return lc_peak, 0.0, True, -1.0
     inside = d <= abs(r1 - r2)
     if inside:
         # no lens tip: evaluate at the internal tangency (relative offset keeps h > 0)
         d = abs(r1 - r2) + _D_INSIDE_RTOL * rs
-    lc, dlc, capped = raw_contact_length(d, r1, r2)
+    lc, dlc, capped, w = _raw_warm(d, r1, r2, w_guess)
     if dlc <= _FLAT_SLOPE * lc / rs:
         if inside:
-            return lc, 0.0, True
-        return lc, dlc, capped
+            return lc, 0.0, True, -1.0
+        return lc, dlc, capped, w
     # Past the peak (only the capped branch can rise with d). The peak is either the kink at the
     # cap onset d_k (F = 2 G(w_max) - A1 changes sign) or a smooth maximum of the capped branch.
     _, lc_p = _peak_from(d, lc, r1, r2)
-    return lc_p, 0.0, True
+    return lc_p, 0.0, True, -1.0
 
 
 @njit(cache=True)
@@ -540,9 +715,8 @@ def binder_contact_cached(d_mm, r1_mm, r2_mm, d_peak, lc_peak):
     Below ``d_peak`` the envelope holds ``lc = lc_peak`` (slope 0) with no geometry to solve; at and
     above it (or with ``d_peak < 0``) this is ``binder_contact``. Same values, to round-off.
     """
-    if d_peak > 0.0 and d_mm < d_peak and d_mm < r1_mm + r2_mm:
-        return lc_peak, 0.0, True
-    return binder_contact(d_mm, r1_mm, r2_mm)
+    lc, dlc, capped, _ = binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, -1.0)
+    return lc, dlc, capped
 
 
 @njit(cache=True)
