@@ -231,3 +231,116 @@ def test_cached_envelope_equals_the_search(r1, r2):
         got = binder_contact_cached(d, r1, r2, d_p, lc_p)
         assert got[0] == pytest.approx(ref[0], rel=1e-12, abs=1e-15)
         assert got[1] == pytest.approx(ref[1], rel=1e-9, abs=1e-12)
+
+
+# --- warm-started angle solve (binder_contact_warm) ---------------------------------------------
+#
+# The cold and the warm solve stop at 1e-12 relative in w (a converged step is applied, so the
+# angle left is closer still), so the two angles differ by at most ~2e-12 relative. lc =
+# r1 sin(th1 + w) + r2 sin(th2 + w) moves by at most (r1 + r2) dw with w < pi: 1e-11 of (r1 + r2)
+# covers it. dlc/dd divides by dG/dw (or a margin slope), which goes to 0 at the equal-radii cap:
+# its relative change is the angle's times that condition; 1e-9 as in the cached-envelope test.
+_LC_TOL = 1e-11
+_DLC_RTOL = 1e-9
+
+
+def _at_cap_onset(d, r1, r2):
+    """True where the capped flag flips within 1e-9 relative of d (both flags are then right)."""
+    return c.binder_contact(d * (1 - 1e-9), r1, r2)[2] != c.binder_contact(d * (1 + 1e-9), r1, r2)[2]
+
+
+def _assert_same(got, ref, d, r1, r2):
+    rs = r1 + r2
+    assert got[0] == pytest.approx(ref[0], abs=_LC_TOL * rs)
+    if got[2] != ref[2]:
+        assert _at_cap_onset(d, r1, r2)  # a kink: lc agrees, dlc is either one-sided slope
+        return
+    assert got[1] == pytest.approx(ref[1], rel=_DLC_RTOL, abs=_DLC_RTOL * ref[0] / rs)
+    assert (got[3] < 0) == (ref[3] < 0)
+    if ref[3] >= 0:
+        assert got[3] == pytest.approx(ref[3], rel=10 * _LC_TOL)
+
+
+guess_kind = st.sampled_from(["exact", "perturbed", "zero", "huge", "past cap", "nan", "pi"])
+
+
+@settings(max_examples=80, deadline=None)
+@given(r1=radius, r2=radius, f=st.floats(1e-6, 1.02), kind=guess_kind,
+       rel=st.floats(1e-8, 1e-1), sign=st.sampled_from([-1.0, 1.0]))
+@example(r1=1.3, r2=1.3, f=0.5, kind="past cap", rel=1e-3, sign=1.0)  # capped, equal radii
+@example(r1=4.0, r2=0.3, f=0.3, kind="perturbed", rel=1e-1, sign=1.0)  # capped, 13:1
+@example(r1=5.2, r2=4.095, f=0.2, kind="zero", rel=1e-8, sign=1.0)
+def test_warm_start_gives_the_cold_result(r1, r2, f, kind, rel, sign):
+    """Any guess (right, near, 0, far, beyond the cap, NaN) gives the cold solve's values."""
+    rs, lo = r1 + r2, abs(r1 - r2)
+    d = rs - f * (rs - lo)  # f > 1: one circle inside the other
+    if d <= 0.0:
+        return
+    d_p, lc_p = c.envelope_peak(r1, r2)
+    for peak in ((d_p, lc_p), (-1.0, 0.0)):  # with the pair's peak and searching for it
+        ref = c.binder_contact_warm(d, r1, r2, *peak, -1.0)
+        assert ref[:3] == c.binder_contact_cached(d, r1, r2, *peak)
+        w0 = ref[3] if ref[3] > 0 else 0.5
+        if kind == "exact":
+            guess = w0
+        elif kind == "perturbed":
+            guess = w0 * (1.0 + sign * rel)
+        elif kind == "zero":
+            guess = 0.0
+        elif kind == "huge":
+            guess = 1e6
+        elif kind == "past cap":
+            guess = 1.5 * c.redistribution_cap(d, r1, r2) if lo < d < rs else 2.0
+        elif kind == "nan":
+            guess = math.nan
+        else:
+            guess = math.pi
+        got = c.binder_contact_warm(d, r1, r2, *peak, guess)
+        assert all(np.isfinite(got[:2]))
+        _assert_same(got, ref, d, r1, r2)
+
+
+@pytest.mark.parametrize("r1, r2, flags_seen", [
+    (5.2, 4.095, {False, True}),  # cap onset = envelope peak (the kink)
+    (1.3, 1.3, {False, True}),  # equal radii: cap onset at d = pi R / 2, no envelope
+    (5.0, 1.0, {False, True}),  # a capped branch between the onset and the envelope peak
+    (20.0, 1.0, {True}),  # capped at any overlap
+])
+def test_warm_start_along_a_creeping_compaction(r1, r2, flags_seen):
+    """What the simulator does: d shrinks (then grows back) by 1e-4 relative a step, each call
+    started from the previous step's angle; through the cap onset and into the envelope."""
+    rs = r1 + r2
+    d_p, lc_p = c.envelope_peak(r1, r2)
+    d_end = max(abs(r1 - r2), 0.7 * rs) if d_p < 0 else 0.995 * d_p
+    n = int(math.log(rs / d_end) / 1e-4) + 1
+    path = rs * (1.0 - 1e-4) ** np.arange(1, n + 1)
+    flags = set()
+    for d_seq in (path, path[::-1]):
+        w = -1.0
+        for d in d_seq:
+            got = c.binder_contact_warm(d, r1, r2, d_p, lc_p, w)
+            ref = c.binder_contact_warm(d, r1, r2, d_p, lc_p, -1.0)
+            _assert_same(got, ref, d, r1, r2)
+            flags.add(got[2])
+            w = got[3]
+    assert flags == flags_seen  # the path did cross the cap onset (or into the envelope)
+
+
+def test_angle_pieces_derivatives_match_finite_differences():
+    """G, the margins and their first and second w-derivatives (the stopping rule relies on
+    f''/(2 f')): central differences at step 1e-5 are accurate to ~1e-9 relative here."""
+    for d, r1, r2 in ((7.5, 5.2, 4.095), (1.5, 1.3, 1.3), (20.5, 20.0, 1.0)):
+        s1, c1, s2, c2, ss, cs = c._frame(d, r1, r2)[5:]
+
+        def pieces(w, s1=s1, c1=c1, s2=s2, c2=c2, ss=ss, cs=cs, d=d, r1=r1, r2=r2):
+            return c._pieces(w, math.sin(w / 2), math.cos(w / 2), d, r1, r2, s1, c1, s2, c2, ss, cs)
+
+        w, e = 0.3 * c.redistribution_cap(d, r1, r2), 1e-5
+        p, pp, pm = pieces(w), pieces(w + e), pieces(w - e)
+        assert p[0] == pytest.approx(c.cusp_area(w, d, r1, r2), rel=1e-12)
+        assert (p[3], p[6]) == pytest.approx(c.tangency_margins(w, d, r1, r2), rel=1e-12)
+        for i in (0, 3, 6):  # G, m_i, m_j
+            scale = abs(p[i]) / w + abs(p[i + 1]) + abs(p[i + 2]) * w
+            assert p[i + 1] == pytest.approx((pp[i] - pm[i]) / (2 * e), abs=1e-8 * scale)
+            assert p[i + 2] * w == pytest.approx(w * (pp[i + 1] - pm[i + 1]) / (2 * e),
+                                                 abs=1e-8 * scale)
