@@ -79,7 +79,8 @@ I_REBUILT = 3  # 1 when the triangulation was just rebuilt (skip the validity ch
 I_FAIL_ROW = 4  # failing degree of freedom of a singular matrix / step of a failure
 I_REBUILDS = 5  # full triangulation rebuilds so far
 I_VERIFY = 6  # verification re-solves so far
-N_ISTATE = 7
+I_PRED = 7  # accepted steps in the predictor's history (uxp, uyp)
+N_ISTATE = 8
 
 # fstate slots
 F_MAX_RES = 0
@@ -338,9 +339,14 @@ def run_steps(
             refresh_supports(x0, y0, rp, width, h_new, fix_x, fix_y, px, py)
             status = 0
             changes = 0
+            # predictor: the free increments extrapolated linearly from the last two steps (the
+            # piston moves at a constant speed and the packing creeps smoothly between events):
+            # measured on the section-4 scene, 1.25 Newton iterations a step against 2.2 with the
+            # last increment alone (docs/performance.md)
+            two = istate[I_PRED] >= 2
             for i in range(n):
-                ux[i] = uxp[i]
-                uy[i] = uyp[i]
+                ux[i] = 2.0 * uxp[0, i] - uxp[1, i] if two else uxp[0, i]
+                uy[i] = 2.0 * uyp[0, i] - uyp[1, i] if two else uyp[0, i]
                 released[i] = 0
             for vl in range(max_verify + 1):
                 # a re-solve after a support change starts from the last solution
@@ -392,9 +398,12 @@ def run_steps(
         for i in range(n):
             x[i] = x0[i] + ux[i]
             y[i] = y0[i] + uy[i]
-            # predictor for the next step: the free part of this step's increment
-            uxp[i] = ux[i] if fix_x[i] == FREE else 0.0
-            uyp[i] = uy[i] if fix_y[i] == FREE else 0.0
+            # history of the predictor: the free parts of this step's and the last step's increments
+            uxp[1, i] = uxp[0, i]
+            uyp[1, i] = uyp[0, i]
+            uxp[0, i] = ux[i] if fix_x[i] == FREE else 0.0
+            uyp[0, i] = uy[i] if fix_y[i] == FREE else 0.0
+        istate[I_PRED] += 1
         if res > fstate[F_MAX_RES]:
             fstate[F_MAX_RES] = res
         fstate[F_LAST_RES] = res
