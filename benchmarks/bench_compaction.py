@@ -56,12 +56,13 @@ def unit_costs(cfg, x, y, rc, rp):
     uy = -dz * y / y.max()  # a uniform compression increment: realistic bar states
 
     table = envelope_table(rp)
+    bw = np.full(nb, -1.0)  # warm angles: after the first call, each bar starts from its last
 
     def asm():
         assemble(
             x, y, ux, uy, bi, bj, nb, tri.perm, rc, rp, m.core_stiffness_MPa_per_mm,
             m.binder_E_MPa, m.binder_viscosity_MPa_s, dt, m.virtual_stiffness_N_per_mm,
-            np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero, False, True, *table,
+            np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero, False, True, *table, bw,
         )  # fmt: skip
 
     asm()

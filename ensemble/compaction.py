@@ -161,6 +161,8 @@ class _Work:
         self.fixed = np.zeros(2 * n, np.bool_)
         self.fixed_f = np.zeros(2 * n, np.bool_)  # supports the factor in ab was made with
         self.fac = np.zeros(1, np.int64)  # 1: ab holds a usable factor
+        # each edge's last binder redistribution angle: the start of its next angle solve
+        self.edge_w = np.full(ne, -1.0)
 
 
 def compact(cfg: Config, packing: Packing, progress: bool = False) -> CompactionResult:
@@ -246,7 +248,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 work.keep, work.bar_i, work.bar_j, work.bar_n, work.bar_type, work.bar_d,
                 work.ab, work.g, work.du, work.fixed, sup.fix_x, sup.fix_y, sup.px, sup.py,
                 sup.react, sup.vw_x, sup.vw_y, work.fixed_f, work.fac, sup.hold_until,
-                pcls, peak_d, peak_lc,
+                pcls, peak_d, peak_lc, work.edge_w,
             )  # fmt: skip
             step = int(istate[S.I_STEP])
             if bar is not None:

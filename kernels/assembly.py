@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from kernels.laws import bar_force, binder_force, core_contact_stiffness
+from kernels.laws import bar_force_warm, binder_force_warm, core_contact_stiffness
 
 
 def no_envelope_table(n: int):
@@ -27,7 +27,7 @@ def no_envelope_table(n: int):
 
 
 @njit(cache=True)
-def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak, lc_peak):
+def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak, lc_peak, w_guess):
     """The law of ``kernels.laws.bar_force`` with the bar's contact/virtual state held fixed.
 
     A virtual bar keeps only its virtual spring; a contact bar keeps its binder (and, within
@@ -43,11 +43,12 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
     kt = kv
     rcs = rc_i + rc_j
     if typ == 0 and not (rcs > 0.0 and d <= rcs):
-        return N, kt, 0
+        return N, kt, 0, w_guess
     rps = rp_i + rp_j
     out = 1
+    w = -1.0
     if rps > rcs and d < rps:
-        nb, kb = binder_force(d, d0, rp_i, rp_j, E, eta, dt, d_peak, lc_peak)
+        nb, kb, w = binder_force_warm(d, d0, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess)
         N += nb
         kt += kb
     if rcs > 0.0 and (d <= rcs or typ == 2):
@@ -55,14 +56,14 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
         N += k * (rcs - d)
         kt += k
         out = 2
-    return N, kt, out
+    return N, kt, out, w
 
 
 @njit(cache=True)
 def assemble(
     x0, y0, ux, uy, bar_i, bar_j, nbars, perm, rc, rp,
     ks, E, eta, dt, kv, fext_y, ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, with_k,
-    pcls, peak_d, peak_lc,
+    pcls, peak_d, peak_lc, bar_w,
 ):
     """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g``.
 
@@ -73,7 +74,9 @@ def assemble(
     ``peak_d``, ``peak_lc``: each particle's radius class and the envelope peaks of the class pairs
     (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without
     ``with_k`` only the forces are assembled (``ab`` is left alone: it holds a factor). Writes each bar's force, type and length into ``bar_n``,
-    ``bar_type`` and ``bar_d``.
+    ``bar_type`` and ``bar_d``. ``bar_w``: each bar's binder redistribution angle (Fig. 10), read
+    as the start of its angle solve and overwritten with the solved one (-1: none known); the
+    result does not depend on it, only the cost of the solve.
     """
     ndof = 2 * x0.shape[0]
     for r in range(ndof):
@@ -104,12 +107,14 @@ def assemble(
         ny = dy / d0
         d = d0 + nx * (ux[j] - ux[i]) + ny * (uy[j] - uy[i])
         if not frozen:
-            N, kt, typ = bar_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv,
-                                   peak_d[pcls[i], pcls[j]], peak_lc[pcls[i], pcls[j]])
+            N, kt, typ, w = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv,
+                                           peak_d[pcls[i], pcls[j]], peak_lc[pcls[i], pcls[j]],
+                                           bar_w[e])
         else:
-            N, kt, typ = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv,
-                                       bar_type[e], peak_d[pcls[i], pcls[j]],
-                                       peak_lc[pcls[i], pcls[j]])
+            N, kt, typ, w = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv,
+                                          bar_type[e], peak_d[pcls[i], pcls[j]],
+                                          peak_lc[pcls[i], pcls[j]], bar_w[e])
+        bar_w[e] = w
         bar_n[e] = N
         bar_type[e] = typ
         bar_d[e] = d

@@ -47,6 +47,7 @@ __all__ = [
     "envelope_peak",
     "binder_contact_length",
     "effective_binder_area",
+    "effective_binder_area_warm",
     "contact_lengths",
     "envelope_table",
 ]
@@ -734,8 +735,19 @@ def effective_binder_area(d_mm, r1_mm, r2_mm, d_peak=-1.0, lc_peak=0.0):
     scales with the square of the particle size as in 3D. ``d_peak``, ``lc_peak``: the pair's
     envelope peak when the caller has it (:func:`envelope_peak`), else computed as needed.
     """
-    lc, dlc, _ = binder_contact_cached(d_mm, r1_mm, r2_mm, d_peak, lc_peak)
-    return 0.25 * math.pi * lc * lc, 0.5 * math.pi * lc * dlc
+    area, darea, _ = effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, -1.0)
+    return area, darea
+
+
+@njit(cache=True)
+def effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
+    """:func:`effective_binder_area` with the angle solve started from ``w_guess`` [rad].
+
+    Returns ``(area_mm2, darea_dd_mm, w)``; ``w`` as in :func:`binder_contact_warm` (-1 where no
+    angle is solved), to be passed back as the guess of the next evaluation of the same pair.
+    """
+    lc, dlc, _, w = binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
+    return 0.25 * math.pi * lc * lc, 0.5 * math.pi * lc * dlc, w
 
 
 @njit(cache=True)

@@ -120,7 +120,7 @@ def geometric_type(d, rc_sum, rp_sum):
 def _newton(
     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
     ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
-    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first,
+    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w,
 ):
     """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref).
 
@@ -173,7 +173,7 @@ def _newton(
         with_k = fac[0] == 0
         assemble(x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
                  ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, with_k,
-                 pcls, peak_d, peak_lc)
+                 pcls, peak_d, peak_lc, bar_w)
         if with_k:
             kd = 0.0
             for r in range(ndof):
@@ -221,7 +221,7 @@ def _newton(
             fac[0] = 0
             assemble(x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
                      fext_y, ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, True,
-                     pcls, peak_d, peak_lc)
+                     pcls, peak_d, peak_lc, bar_w)
             with_k = True
         res_prev = res
         if with_k:
@@ -270,7 +270,7 @@ def run_steps(
     rec, istate, fstate, uxp, uyp,
     keep, bar_i, bar_j, bar_n, bar_type, bar_d, ab, g, du, fixed,
     fix_x, fix_y, px, py, react, vw_x, vw_y, fixed_f, fac, hold_until,
-    pcls, peak_d, peak_lc,
+    pcls, peak_d, peak_lc, edge_w,
 ):
     """Advance the compaction; returns a code (DONE, REBUILD, STOP, SINGULAR, NO_CONVERGENCE,
     UNSETTLED).
@@ -290,6 +290,7 @@ def run_steps(
     sfy = np.empty(n, np.int64)
     first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
     fac[0] = 0  # a factor kept from an earlier call has lost its profile
+    bar_w = np.empty(edge_i.shape[0])
     stol = 1e-6 * scale
     ctol = 1e-9 * scale
     lscale = max(width, h0)
@@ -328,6 +329,7 @@ def run_steps(
             for e in range(nb):
                 bar_i[e] = edge_i[keep[e]]
                 bar_j[e] = edge_j[keep[e]]
+                bar_w[e] = edge_w[keep[e]]
                 if abs(x0[bar_i[e]] - x0[bar_j[e]]) + abs(y0[bar_i[e]] - y0[bar_j[e]]) <= ctol:
                     bar_i[0] = bar_i[e]
                     bar_j[0] = bar_j[e]
@@ -355,6 +357,7 @@ def run_steps(
                     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
                     fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
                     du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first,
+                    bar_w,
                 )
                 if status == 1:
                     break
@@ -390,6 +393,8 @@ def run_steps(
             cutoff *= growth
         # accept the step
         istate[I_NEWTON] += it_step
+        for e in range(nb):
+            edge_w[keep[e]] = bar_w[e]  # the start of each bar's angle solve in the next step
         for i in range(n):
             if ux[i] * ux[i] + uy[i] * uy[i] > (MAX_MOVE * rp[i]) ** 2:
                 bar_i[0] = i

@@ -52,7 +52,7 @@ def column(n: int, r: float, rc: float, gap: float, width: float) -> Packing:
 
 
 
-def assemble_dense(x, y, rc, rp, ux, uy, cfg, dt=1e-3):
+def assemble_dense(x, y, rc, rp, ux, uy, cfg, dt=1e-3, bar_w=None):
     tri = triangulate(x, y)
     n = len(x)
     ne = len(tri.edge_i)
@@ -66,6 +66,7 @@ def assemble_dense(x, y, rc, rp, ux, uy, cfg, dt=1e-3):
         x, y, ux, uy, tri.edge_i, tri.edge_j, ne, tri.perm, rc, rp,
         m.core_stiffness_MPa_per_mm, m.binder_E_MPa, m.binder_viscosity_MPa_s, dt,
         m.virtual_stiffness_N_per_mm, np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero, False, True, *envelope_table(rp),
+        np.full(ne, -1.0) if bar_w is None else bar_w,
     )  # fmt: skip
     return tri, ab, g, bn, bt, bd
 
@@ -76,6 +77,25 @@ def random_cluster(seed: int, n: int = 12):
     y = rng.uniform(0, 8, n)
     rp = rng.uniform(1.2, 1.6, n)
     return x, y, 0.8 * rp, rp
+
+
+def test_warm_angles_leave_forces_and_stiffness_unchanged():
+    """The per-bar warm start of the binder angle solve (Fig. 10) changes its cost, not its root."""
+    cfg = make_cfg(materials__binder_viscosity_MPa_s=1e-3)
+    x, y, rc, rp = random_cluster(4)
+    n = len(x)
+    ux = np.random.default_rng(0).normal(0.0, 0.01, n)
+    uy = np.random.default_rng(1).normal(0.0, 0.01, n)
+    cold = assemble_dense(x, y, rc, rp, ux, uy, cfg)
+    assert np.sum(cold[4] == 1) >= 5, "the cluster should hold binder contacts"
+    ne = len(cold[0].edge_i)
+    for guess in (np.full(ne, 0.3), np.full(ne, 1e9), np.random.default_rng(2).uniform(0, 3, ne)):
+        warm = assemble_dense(x, y, rc, rp, ux, uy, cfg, bar_w=guess.copy())
+        # the angle is solved to ~1e-12 relative from any start (kernels.contact): forces and
+        # stiffness agree to round-off of that order
+        np.testing.assert_allclose(warm[2], cold[2], rtol=0, atol=1e-10 * np.abs(cold[2]).max())
+        np.testing.assert_allclose(warm[1], cold[1], rtol=0, atol=1e-10 * np.abs(cold[1]).max())
+        np.testing.assert_array_equal(warm[4], cold[4])
 
 
 def test_stiffness_symmetric_with_rigid_modes_in_null_space():
