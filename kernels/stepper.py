@@ -117,6 +117,15 @@ def geometric_type(d, rc_sum, rp_sum):
 
 
 @njit(cache=True)
+def _same_supports(fix_x, fix_y, fx, fy):
+    """True when every particle has the supports ``fx``, ``fy`` (their increments follow)."""
+    for i in range(fix_x.shape[0]):
+        if fix_x[i] != fx[i] or fix_y[i] != fy[i]:
+            return False
+    return True
+
+
+@njit(cache=True)
 def _newton(
     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
     ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
@@ -291,6 +300,18 @@ def run_steps(
     first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
     fac[0] = 0  # a factor kept from an earlier call has lost its profile
     bar_w = np.empty(edge_i.shape[0])
+    # the first solution of a step and its supports (taken back when the verifications return to
+    # them)
+    ux1 = np.empty(n)
+    uy1 = np.empty(n)
+    fx1 = np.empty(n, np.int64)
+    fy1 = np.empty(n, np.int64)
+    g1 = np.empty(2 * n)
+    bn1 = np.empty(edge_i.shape[0])
+    bt1 = np.empty(edge_i.shape[0], np.int64)
+    bd1 = np.empty(edge_i.shape[0])
+    res1 = 0.0
+    fref1 = 0.0
     stol = 1e-6 * scale
     ctol = 1e-9 * scale
     lscale = max(width, h0)
@@ -350,23 +371,56 @@ def run_steps(
                 ux[i] = 2.0 * uxp[0, i] - uxp[1, i] if two else uxp[0, i]
                 uy[i] = 2.0 * uyp[0, i] - uyp[1, i] if two else uyp[0, i]
                 released[i] = 0
+            have_first = False
             for vl in range(max_verify + 1):
-                # a re-solve after a support change starts from the last solution
                 virtual_wall_bars(x0, y0, rp, width, h_old, cutoff, fix_x, fix_y, vw_x, vw_y)
-                status, its, res, fref = _newton(
-                    x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
-                    fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
-                    du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first,
-                    bar_w,
-                )
-                if status == 1:
-                    break
-                it_step += its
-                if status == 2:
-                    istate[I_NEWTON] += it_step
-                    istate[I_FAIL_ROW] = step
-                    fstate[F_LAST_RES] = res
-                    return NO_CONVERGENCE
+                if have_first and _same_supports(fix_x, fix_y, fx1, fy1):
+                    # The verifications put back the supports of the first solve (a support
+                    # released for tension and caught crossing again): the first solution is the
+                    # solution of this problem, already converged. Take it back instead of
+                    # re-solving; the released particle keeps its support (released = 2).
+                    for i in range(n):
+                        ux[i] = ux1[i]
+                        uy[i] = uy1[i]
+                    for r in range(2 * n):
+                        g[r] = g1[r]
+                    for e in range(nb):
+                        bar_n[e] = bn1[e]
+                        bar_type[e] = bt1[e]
+                        bar_d[e] = bd1[e]
+                    res = res1
+                    fref = fref1
+                else:
+                    # a re-solve after a support change starts from the last solution
+                    status, its, res, fref = _newton(
+                        x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
+                        fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
+                        du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
+                        first, bar_w,
+                    )
+                    if status == 1:
+                        break
+                    it_step += its
+                    if status == 2:
+                        istate[I_NEWTON] += it_step
+                        istate[I_FAIL_ROW] = step
+                        fstate[F_LAST_RES] = res
+                        return NO_CONVERGENCE
+                    if not have_first:
+                        have_first = True
+                        for i in range(n):
+                            ux1[i] = ux[i]
+                            uy1[i] = uy[i]
+                            fx1[i] = fix_x[i]
+                            fy1[i] = fix_y[i]
+                        for r in range(2 * n):
+                            g1[r] = g[r]
+                        for e in range(nb):
+                            bn1[e] = bar_n[e]
+                            bt1[e] = bar_type[e]
+                            bd1[e] = bar_d[e]
+                        res1 = res
+                        fref1 = fref
                 changes = verify_supports(
                     x0, y0, ux, uy, rp, width, h_new, g, perm, strength, tol * fref, ctol,
                     vl < max_verify, fix_x, fix_y, px, py, released, step, hold_until,
