@@ -364,7 +364,7 @@ def run_steps(
             changes = 0
             # predictor: the free increments extrapolated linearly from the last two steps (the
             # piston moves at a constant speed and the packing creeps smoothly between events):
-            # measured on the section-4 scene, 1.25 Newton iterations a step against 2.2 with the
+            # measured on the section-4 scene, 1.23 Newton iterations a step against 2.17 with the
             # last increment alone (docs/performance.md)
             two = istate[I_PRED] >= 2
             for i in range(n):
