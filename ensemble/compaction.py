@@ -209,9 +209,9 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     rec = np.zeros((len(rec_steps), S.N_REC))
     istate = np.zeros(S.N_ISTATE, np.int64)
     fstate = np.zeros(S.N_FSTATE)
-    # the free increments of the last two steps (the Newton predictor, kernels.stepper)
-    uxp = np.zeros((2, n))
-    uyp = np.zeros((2, n))
+    # the free increments of the last steps (the Newton predictor, kernels.stepper)
+    uxp = np.zeros((S.N_PRED_HISTORY, n))
+    uyp = np.zeros((S.N_PRED_HISTORY, n))
     snapshots: list[pd.DataFrame] = []
     # the binder envelope peak depends on the two total radii only: once per pair of radius classes
     pcls, peak_d, peak_lc = envelope_table(rp)

@@ -80,7 +80,8 @@ I_FAIL_ROW = 4  # failing degree of freedom of a singular matrix / step of a fai
 I_REBUILDS = 5  # full triangulation rebuilds so far
 I_VERIFY = 6  # verification re-solves so far
 I_PRED = 7  # accepted steps in the predictor's history (uxp, uyp)
-N_ISTATE = 8
+I_PRED_KIND = 8  # the predictor candidate in use (_predict)
+N_ISTATE = 9
 
 # fstate slots
 F_MAX_RES = 0
@@ -114,6 +115,28 @@ def geometric_type(d, rc_sum, rp_sum):
     if d < rp_sum:
         return 1
     return 0
+
+
+# Newton predictor candidates, from the free increments u_n (row 0 of the history), u_(n-1), ...:
+# 0: u_n; 1: 2 u_n - u_(n-1) (smooth creep under the constant piston speed); 2: u_(n-1) and
+# 3: 2 u_(n-1) - u_(n-3) (a lattice that alternates between two states from step to step: bars at
+# the tension cut-off, Delaunay edges flipping back and forth; docs/performance.md). Each step uses
+# the one that foresaw the last step best.
+N_PRED_KINDS = 4
+N_PRED_HISTORY = 4  # rows of the history arrays uxp, uyp
+PRED_NEEDS = (1, 2, 2, 4)  # steps of history each candidate needs
+
+
+@njit(cache=True, inline="always")
+def _predict(h, i, kind):
+    """Predicted free increment of particle ``i`` by candidate ``kind`` from history ``h``."""
+    if kind == 0:
+        return h[0, i]
+    if kind == 1:
+        return 2.0 * h[0, i] - h[1, i]
+    if kind == 2:
+        return h[1, i]
+    return 2.0 * h[1, i] - h[3, i]
 
 
 @njit(cache=True)
@@ -312,6 +335,7 @@ def run_steps(
     bd1 = np.empty(edge_i.shape[0])
     res1 = 0.0
     fref1 = 0.0
+    perr = np.zeros(N_PRED_KINDS)
     stol = 1e-6 * scale
     ctol = 1e-9 * scale
     lscale = max(width, h0)
@@ -362,14 +386,11 @@ def run_steps(
             refresh_supports(x0, y0, rp, width, h_new, fix_x, fix_y, px, py)
             status = 0
             changes = 0
-            # predictor: the free increments extrapolated linearly from the last two steps (the
-            # piston moves at a constant speed and the packing creeps smoothly between events):
-            # measured on the section-4 scene, 1.23 Newton iterations a step against 2.17 with the
-            # last increment alone (docs/performance.md)
-            two = istate[I_PRED] >= 2
+            # predictor (docs/model.md): the candidate of _predict that foresaw the last step best
+            kind = istate[I_PRED_KIND]
             for i in range(n):
-                ux[i] = 2.0 * uxp[0, i] - uxp[1, i] if two else uxp[0, i]
-                uy[i] = 2.0 * uyp[0, i] - uyp[1, i] if two else uyp[0, i]
+                ux[i] = _predict(uxp, i, kind)
+                uy[i] = _predict(uyp, i, kind)
                 released[i] = 0
             have_first = False
             for vl in range(max_verify + 1):
@@ -454,12 +475,27 @@ def run_steps(
                 bar_i[0] = i
                 istate[I_FAIL_ROW] = step
                 return TOO_FAR
+        # score the predictor candidates on this step's free increments, then add it to the history
+        for k in range(N_PRED_KINDS):
+            perr[k] = 0.0
+        for i in range(n):
+            ax = ux[i] if fix_x[i] == FREE else 0.0
+            ay = uy[i] if fix_y[i] == FREE else 0.0
+            for k in range(N_PRED_KINDS):
+                ex = ax - _predict(uxp, i, k)
+                ey = ay - _predict(uyp, i, k)
+                perr[k] += ex * ex + ey * ey
+        best = 0
+        for k in range(1, N_PRED_KINDS):
+            if istate[I_PRED] >= PRED_NEEDS[k] and perr[k] < perr[best]:
+                best = k
+        istate[I_PRED_KIND] = best
         for i in range(n):
             x[i] = x0[i] + ux[i]
             y[i] = y0[i] + uy[i]
-            # history of the predictor: the free parts of this step's and the last step's increments
-            uxp[1, i] = uxp[0, i]
-            uyp[1, i] = uyp[0, i]
+            for k in range(uxp.shape[0] - 1, 0, -1):
+                uxp[k, i] = uxp[k - 1, i]
+                uyp[k, i] = uyp[k - 1, i]
             uxp[0, i] = ux[i] if fix_x[i] == FREE else 0.0
             uyp[0, i] = uy[i] if fix_y[i] == FREE else 0.0
         istate[I_PRED] += 1
