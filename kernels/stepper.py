@@ -54,13 +54,12 @@ FREEZE_AFTER = 4
 # is halved, down to MIN_STEP_SHARE of it, before the iterate is accepted as is
 BACKTRACK_GROWTH = 2.0
 MIN_STEP_SHARE = 1.0 / 16.0
-# a reused factor is refreshed when an iteration leaves more than this share of the residual
-REFACTOR_RATIO = 0.2
-# Modified Newton (reusing the factor across iterations and steps) measured slower on the section-4
-# scene: it converges only linearly to the 1e-4 tolerance, and the reactions' error at that level
-# makes the tensile-support verification release and re-add supports (docs/performance.md). Full
-# Newton is the default; the reuse path stays for scenes whose factorisation dominates.
-REUSE_FACTOR = False
+# A correction computed where the out-of-balance force already meets the tolerance (only the
+# correction test is left) uses the factor already at hand, from an earlier iteration or step, if
+# it was made with the same supports: near the solution the tangent changes little, and the residual
+# and both tests are still evaluated exactly at the accepted state. At most MAX_CHEAP such
+# corrections in a row; then the tangent is factored afresh.
+MAX_CHEAP = 1
 
 # Round-off floor of the convergence tests, in units of machine epsilon times the box size: a
 # residual force below ROUNDOFF * eps * L * |diag K| (the force of a displacement of ROUNDOFF ulps of
@@ -152,7 +151,7 @@ def _same_supports(fix_x, fix_y, fx, fy):
 def _newton(
     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
     ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
-    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w,
+    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w, abf,
 ):
     """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref).
 
@@ -163,11 +162,8 @@ def _newton(
     and the correction test has the floor ``ROUNDOFF eps lscale sqrt(n)``: below them both norms
     are round-off (``lscale`` is the box size that sets the resolution of the coordinates).
 
-    The factor of the tangent is kept in ``ab`` across iterations and steps (``fac[0] = 1``) and
-    reused while it converges fast (modified Newton): the residual is always exact, so a stale
-    factor changes the path, not the equilibrium. It is refreshed with the current tangent when an
-    iteration reduces the residual by less than REFACTOR_RATIO, and invalidated when the set of
-    supported degrees of freedom differs from the one it was factored with (``fixed_f``).
+    ``ab`` receives the tangent of each iterate; its factor is kept in ``abf`` (``fac[0] = 1``,
+    supports ``fixed_f``) across iterations and steps, for the corrections of MAX_CHEAP.
     """
     n = x0.shape[0]
     ndof = 2 * n
@@ -179,15 +175,16 @@ def _newton(
             ux[i] = px[i]
         if fixed[p + 1]:
             uy[i] = py[i]
-    if fac[0] == 1:
+    same = fac[0] == 1  # the factor at hand was made with these supports
+    if same:
         for r in range(ndof):
             if fixed[r] != fixed_f[r]:
-                fac[0] = 0
+                same = False
                 break
+    cheap = 0
     dnorm = np.inf
     unorm = 0.0
     res = np.inf
-    res_prev = np.inf
     fref = 0.0
     ffloor = 0.0
     dfloor = ROUNDOFF * EPS * lscale * np.sqrt(ndof)
@@ -200,18 +197,14 @@ def _newton(
         # slope jumps, and Newton can cycle across the kink. After FREEZE_AFTER iterations the
         # types are frozen for the rest of the step; they are reassigned after the step (2.2.3).
         frozen = it >= FREEZE_AFTER
-        if not REUSE_FACTOR:
-            fac[0] = 0
-        with_k = fac[0] == 0
         assemble(x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
-                 ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, with_k,
+                 ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, True,
                  pcls, peak_d, peak_lc, bar_w)
-        if with_k:
-            kd = 0.0
-            for r in range(ndof):
-                if not fixed[r]:
-                    kd += ab[r, hb] * ab[r, hb]
-            ffloor = ROUNDOFF * EPS * lscale * np.sqrt(kd)
+        kd = 0.0
+        for r in range(ndof):
+            if not fixed[r]:
+                kd += ab[r, hb] * ab[r, hb]
+        ffloor = ROUNDOFF * EPS * lscale * np.sqrt(kd)
         rfree = 0.0
         rfix = 0.0
         for r in range(ndof):
@@ -248,26 +241,25 @@ def _newton(
         rabs_prev = rfree
         lam = 1.0
         it += 1
-        if not with_k and it > 1 and res > REFACTOR_RATIO * res_prev:
-            # the stale factor converges too slowly: refresh it with this iterate's tangent
-            fac[0] = 0
-            assemble(x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
-                     fext_y, ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, True,
-                     pcls, peak_d, peak_lc, bar_w)
-            with_k = True
-        res_prev = res
-        if with_k:
+        if same and res <= tol and cheap < MAX_CHEAP:
+            cheap += 1  # only the correction test is left: the factor at hand will do
+        else:
+            cheap = 0
             constrain(ab, hb, g, fixed)
-            bad = band_cholesky(ab, ndof, hb, PIVOT_RTOL, first)
+            for r in range(ndof):
+                for k in range(hb + 1):
+                    abf[r, k] = ab[r, k]
+            bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, first)
             if bad >= 0:
                 fac[0] = 0
                 return 1, bad, res, fref
             fac[0] = 1
+            same = True
             for r in range(ndof):
                 fixed_f[r] = fixed[r]
         for r in range(ndof):
             du[r] = 0.0 if fixed[r] else g[r]
-        band_solve(ab, ndof, hb, du, first)
+        band_solve(abf, ndof, hb, du, first)
         dn = 0.0
         un = 0.0
         for i in range(n):
@@ -321,7 +313,8 @@ def run_steps(
     sfx = np.empty(n, np.int64)
     sfy = np.empty(n, np.int64)
     first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
-    fac[0] = 0  # a factor kept from an earlier call has lost its profile
+    fac[0] = 0  # the factor is kept in abf, local to a call
+    abf = np.empty_like(ab)
     bar_w = np.empty(edge_i.shape[0])
     # the first solution of a step and its supports (taken back when the verifications return to
     # them)
@@ -417,7 +410,7 @@ def run_steps(
                         x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
                         fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
                         du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
-                        first, bar_w,
+                        first, bar_w, abf,
                     )
                     if status == 1:
                         break
