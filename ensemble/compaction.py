@@ -297,10 +297,13 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         f"centres coincide or a bar "
                         f"law returned NaN"
                     )
+                res, du = fstate[S.F_LAST_RES], fstate[S.F_LAST_DU]
                 raise SimulationError(
                     f"Newton-Raphson did not converge in {c.max_newton_iterations} iterations at "
-                    f"{where(fail)}; relative residual "
-                    f"{fstate[S.F_LAST_RES]:.3g} > tolerance {c.tolerance:g}"
+                    f"{where(fail)}: relative out-of-balance force {res:.3g} "
+                    f"({'>' if res > c.tolerance else '<='} tolerance {c.tolerance:g}), last "
+                    f"relative correction {du:.3g} "
+                    f"({'>' if du > c.tolerance else '<='} tolerance {c.tolerance:g})"
                 )
             if code == S.TOO_FAR:
                 fail = int(istate[S.I_FAIL_ROW])

@@ -86,7 +86,8 @@ N_ISTATE = 9
 F_MAX_RES = 0
 F_MAX_OVERLAP = 1
 F_LAST_RES = 2
-N_FSTATE = 3
+F_LAST_DU = 3  # relative correction of a Newton solve that did not converge
+N_FSTATE = 4
 
 # columns of the record buffer
 R_STEP = 0
@@ -153,7 +154,7 @@ def _newton(
     ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
     vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w, abf,
 ):
-    """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref).
+    """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref, du).
 
     status: 0 converged, 1 singular (failing row in ``iterations``), 2 not converged. Convergence
     (section 2.2.2): the relative out-of-balance force ``|g_free| / fref`` and the relative
@@ -221,7 +222,7 @@ def _newton(
         rfree = np.sqrt(rfree)
         res = rfree / fref if fref > 0.0 else (0.0 if rfree == 0.0 else np.inf)
         if it > 0 and res <= tol and dnorm <= max(tol * unorm, dfloor):
-            return 0, it, res, fref
+            return 0, it, res, fref, 0.0
         if it >= max_it:
             break
         if it > 0 and rfree > BACKTRACK_GROWTH * rabs_prev and lam > MIN_STEP_SHARE:
@@ -252,7 +253,7 @@ def _newton(
             bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, first)
             if bad >= 0:
                 fac[0] = 0
-                return 1, bad, res, fref
+                return 1, bad, res, fref, 0.0
             fac[0] = 1
             same = True
             for r in range(ndof):
@@ -275,8 +276,8 @@ def _newton(
         unorm = np.sqrt(un)
         if not np.isfinite(dnorm):
             fac[0] = 0
-            return 2, it + 1, np.inf, fref
-    return 2, max_it, res, fref
+            return 2, it + 1, np.inf, fref, np.inf
+    return 2, max_it, res, fref, dnorm / max(unorm, dfloor)
 
 
 @njit(cache=True)
@@ -406,7 +407,7 @@ def run_steps(
                     fref = fref1
                 else:
                     # a re-solve after a support change starts from the last solution
-                    status, its, res, fref = _newton(
+                    status, its, res, fref, drel = _newton(
                         x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
                         fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
                         du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
@@ -419,6 +420,7 @@ def run_steps(
                         istate[I_NEWTON] += it_step
                         istate[I_FAIL_ROW] = step
                         fstate[F_LAST_RES] = res
+                        fstate[F_LAST_DU] = drel
                         return NO_CONVERGENCE
                     if not have_first:
                         have_first = True
