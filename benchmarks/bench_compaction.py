@@ -53,12 +53,16 @@ def unit_costs(cfg, x, y, rc, rp):
     m = cfg.materials
     _, dz, dt = step_schedule(cfg)
     ux = np.zeros(n)
-    uy = -dz * y / y.max()  # a uniform compression increment: realistic bar states
+    uy0 = -dz * y / y.max()  # a uniform compression increment: realistic bar states
+    uys = (uy0 * (1 - 1e-4), uy0 * (1 + 1e-4))  # two iterates: the bar lengths change between calls
 
     table = envelope_table(rp)
     bw = np.full(nb, -1.0)  # warm angles: after the first call, each bar starts from its last
+    calls = [0]
 
     def asm():
+        calls[0] += 1
+        uy = uys[calls[0] % 2]
         assemble(
             x, y, ux, uy, bi, bj, nb, tri.perm, rc, rp, m.core_stiffness_MPa_per_mm,
             m.binder_E_MPa, m.binder_viscosity_MPa_s, dt, m.virtual_stiffness_N_per_mm,
@@ -134,7 +138,9 @@ def main():
         per_step.append(us)
         print(
             f"seed {r}: {len(p)} particles, {s['steps']} steps in {wall:.2f} s = {us:.0f} us/step; "
-            f"Newton {s['newton_iterations'] / s['steps']:.2f}/step, verification re-solves "
+            f"Newton {s['newton_iterations'] / s['steps']:.2f}/step (assemblies "
+            f"{s['assemblies'] / s['steps']:.2f}, factorisations {s['factorisations'] / s['steps']:.2f}), "
+            f"verification re-solves "
             f"{s['verification_resolves'] / s['steps']:.3f}/step, retriangulations "
             f"{s['retriangulations']}, rebuilds {s['rebuilds']}"
         )
@@ -152,13 +158,15 @@ def main():
     s = res.summary
     steps = s["steps"]
     newton = s["newton_iterations"] / steps
-    # per step: one validity check, (Newton + 1) assemblies, Newton factorisations and solves
+    # per step: one validity check, the counted assemblies and factorisations, Newton solves; the
+    # rest of the measured time (Python between calls, bar filter, verifications, records) apart
     split = {
         "triangulation check": u["check"],
-        "bar laws + assembly": (newton + 1) * u["assemble"],
-        "factorisation": newton * u["factor"],
+        "bar laws + assembly": s["assemblies"] / steps * u["assemble"],
+        "factorisation": s["factorisations"] / steps * u["factor"],
         "solve": newton * u["solve"],
     }
+    split["rest"] = max(0.0, res.summary["compaction_wall_s"] / steps - sum(split.values()))
     total = sum(split.values())
     print(
         f"cost split at the final state ({u['bars']} bars, {u['binder_bars']} binder, half-band "

@@ -353,6 +353,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         "rebuilds": int(istate[S.I_REBUILDS]),
         "triangulation_reuses": int(switches),
         "newton_iterations": int(istate[S.I_NEWTON]),
+        "assemblies": int(istate[S.I_ASSEMBLIES]),
+        "factorisations": int(istate[S.I_FACTORS]),
         "verification_resolves": int(istate[S.I_VERIFY]),
         "dt_s": float(dt),
         "virtual_stiffness_used_N_per_mm": float(kv),

@@ -80,7 +80,9 @@ I_REBUILDS = 5  # full triangulation rebuilds so far
 I_VERIFY = 6  # verification re-solves so far
 I_PRED = 7  # accepted steps in the predictor's history (uxp, uyp)
 I_PRED_KIND = 8  # the predictor candidate in use (_predict)
-N_ISTATE = 9
+I_ASSEMBLIES = 9  # force-and-stiffness assemblies so far
+I_FACTORS = 10  # factorisations so far
+N_ISTATE = 11
 
 # fstate slots
 F_MAX_RES = 0
@@ -152,7 +154,7 @@ def _same_supports(fix_x, fix_y, fx, fy):
 def _newton(
     x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
     ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
-    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w, abf,
+    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w, abf, istate,
 ):
     """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref, du).
 
@@ -201,6 +203,7 @@ def _newton(
         assemble(x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
                  ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, True,
                  pcls, peak_d, peak_lc, bar_w)
+        istate[I_ASSEMBLIES] += 1
         kd = 0.0
         for r in range(ndof):
             if not fixed[r]:
@@ -251,6 +254,7 @@ def _newton(
                 for k in range(hb + 1):
                     abf[r, k] = ab[r, k]
             bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, first)
+            istate[I_FACTORS] += 1
             if bad >= 0:
                 fac[0] = 0
                 return 1, bad, res, fref, 0.0
@@ -411,7 +415,7 @@ def run_steps(
                         x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
                         fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
                         du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
-                        first, bar_w, abf,
+                        first, bar_w, abf, istate,
                     )
                     if status == 1:
                         break
