@@ -58,7 +58,8 @@ MIN_STEP_SHARE = 1.0 / 16.0
 # correction test is left) uses the factor already at hand, from an earlier iteration or step, if
 # it was made with the same supports: near the solution the tangent changes little, and the residual
 # and both tests are still evaluated exactly at the accepted state. At most MAX_CHEAP such
-# corrections in a row; then the tangent is factored afresh.
+# corrections in a solve (more let a soft mode, a particle held by virtual bars only, wander
+# between stale and fresh corrections: docs/robustness.md).
 MAX_CHEAP = 1
 
 # Round-off floor of the convergence tests, in units of machine epsilon times the box size: a
@@ -248,7 +249,6 @@ def _newton(
         if same and res <= tol and cheap < MAX_CHEAP:
             cheap += 1  # only the correction test is left: the factor at hand will do
         else:
-            cheap = 0
             constrain(ab, hb, g, fixed)
             for r in range(ndof):
                 for k in range(hb + 1):
