@@ -70,25 +70,33 @@ _ROTATE_MAX = 0.25
 _NEWTON_ASYMPTOTIC = 1e-6
 
 
+# 1 / (2k + 3)! with alternating signs, k = 0..7: the series of (x - sin x) / x^3
+_XS0 = 1.0 / 6.0
+_XS1 = -1.0 / 120.0
+_XS2 = 1.0 / 5040.0
+_XS3 = -1.0 / 362880.0
+_XS4 = 1.0 / 39916800.0
+_XS5 = -1.0 / 6227020800.0
+_XS6 = 1.0 / 1307674368000.0
+_XS7 = -1.0 / 355687428096000.0
+
+
 @njit(cache=True)
 def _x_minus_sin(x):
     """``x - sin(x)`` without cancellation for small ``x`` (Taylor series below |x| = 1).
 
-    Eight terms of x^3/6 (1 - x^2/20 (1 - x^2/42 (...))): the first dropped term is below
-    x^2 / 2.0e16 relative, i.e. below the double precision epsilon for |x| < 1.
+    Eight terms x^3/3! - x^5/5! + ... - x^17/17!: the first dropped term is below x^2 / 2.0e16
+    relative, i.e. below the double precision epsilon for |x| < 1. The polynomial in x^2 is
+    summed in Estrin's scheme (pairs, then pairs of pairs): three multiply-add levels instead of
+    eight in a row; every partial sum is dominated by its first term, no cancellation.
     """
     if abs(x) >= 1.0:
         return x - math.sin(x)
-    x2 = x * x
-    s = 1.0 - x2 * (1.0 / 342.0)
-    s = 1.0 - x2 * (1.0 / 272.0) * s
-    s = 1.0 - x2 * (1.0 / 210.0) * s
-    s = 1.0 - x2 * (1.0 / 156.0) * s
-    s = 1.0 - x2 * (1.0 / 110.0) * s
-    s = 1.0 - x2 * (1.0 / 72.0) * s
-    s = 1.0 - x2 * (1.0 / 42.0) * s
-    s = 1.0 - x2 * (1.0 / 20.0) * s
-    return x * x2 * (1.0 / 6.0) * s
+    z = x * x
+    z2 = z * z
+    q = (_XS0 + _XS1 * z) + z2 * (_XS2 + _XS3 * z)
+    q += z2 * z2 * ((_XS4 + _XS5 * z) + z2 * (_XS6 + _XS7 * z))
+    return x * z * q
 
 
 @njit(cache=True)
@@ -248,10 +256,17 @@ def redistribution_cap(d_mm, r1_mm, r2_mm):
 def _sin_cos_small(x):
     """``(sin x, cos x)`` by Taylor series for ``|x| <= _ROTATE_MAX / 2`` (no libm call).
 
-    Terms to x^13 and x^14: the first dropped ones are below 0.125^15 / 15! = 2e-26 (sin) and
+    Below ``|x| = 2e-3`` (every step of a warm solve) three and four terms: the first dropped ones
+    are below x^6 / 7! = 1.3e-20 (sin, relative) and x^8 / 8! = 7e-27 (cos). Otherwise terms to
+    x^13 and x^14: the first dropped ones are below 0.125^15 / 15! = 2e-26 (sin) and
     0.125^16 / 16! = 1e-27 (cos), far below the double precision epsilon of the result.
     """
     x2 = x * x
+    if x2 < 4e-6:
+        return (
+            x * (1.0 - x2 * (1.0 / 6.0) * (1.0 - x2 * (1.0 / 20.0))),
+            1.0 - x2 * 0.5 * (1.0 - x2 * (1.0 / 12.0) * (1.0 - x2 * (1.0 / 30.0))),
+        )
     s = 1.0 - x2 * (1.0 / 156.0)
     s = 1.0 - x2 * (1.0 / 110.0) * s
     s = 1.0 - x2 * (1.0 / 72.0) * s
@@ -279,25 +294,53 @@ def _half_angle_move(w, sw, cw, wn):
 
 
 @njit(cache=True)
-def _frame(d, r1, r2):
-    """Lens angles and their sines and cosines, once per distance (Fig. 10).
+def _frame_full(d, r1, r2):
+    """Lens tip, angles and their sines and cosines, once per distance (Fig. 10).
 
-    Returns ``th1, th2, h, a, b, s1, c1, s2, c2, sS, cS`` with ``s1 = sin th1 ~ h / r1``,
-    ``c1 = cos th1 ~ a / r1`` (likewise for th2 at centre j, ``b = d - a``) and ``sS, cS`` the sine
-    and cosine of ``S = th1 + th2``. Every angle the construction needs is then ``th + k w / 2``,
-    whose sine and cosine follow from those of ``w / 2`` by the addition formulas: an iteration of
-    the angle solve costs no trigonometric call.
+    Returns ``th1, th2, h, a, b, s1, c1, s2, c2, sS, cS, inv_d`` with ``s1 = sin th1 ~ h / r1``,
+    ``c1 = cos th1 ~ a / r1`` (likewise for th2 at centre j, ``b = d - a``), ``sS, cS`` the sine
+    and cosine of ``S = th1 + th2`` and ``inv_d = 1 / d``. Every angle the construction needs is
+    then ``th + k w / 2``, whose sine and cosine follow from those of ``w / 2`` by the addition
+    formulas: an iteration of the angle solve costs no trigonometric call. The values are those of
+    ``lens_geometry`` to round-off, with one division by ``d`` and one for both normalisations.
     """
-    th1, th2, h, a = lens_geometry(d, r1, r2)
-    b = (d * d - (r1 - r2) * (r1 + r2)) / (2.0 * d)  # d - a, as in lens_geometry
+    inv_d = 1.0 / d
+    half = 0.5 * inv_d
+    dm = (r1 - r2) * (r1 + r2)
+    p = (r1 + r2 + d) * (d + r2 - r1) * (d + r1 - r2) * (r1 + r2 - d)  # Heron, as lens_geometry
+    h = math.sqrt(max(p, 0.0)) * half
+    a = (d * d + dm) * half
+    b = (d * d - dm) * half  # d - a, computed without cancellation
     # normalised by |(a, h)| rather than r1: where one circle nearly contains the other, Heron's h
     # carries the rounding of d + r2 - r1 (1e-9 relative at the internal tangency clamp), and
-    # these must stay the sine and cosine of the th1 = atan2(h, a) that the lens area uses
-    n1 = 1.0 / math.sqrt(h * h + a * a)
-    n2 = 1.0 / math.sqrt(h * h + b * b)
+    # these must stay the sine and cosine of the angle th1 = atan2(h, a) that the lens area uses;
+    # 1/|(a, h)| = sqrt(q2 / (q1 q2)): one division for both
+    q1 = h * h + a * a
+    q2 = h * h + b * b
+    iq = 1.0 / (q1 * q2)
+    n1 = math.sqrt(q2 * iq)
+    n2 = math.sqrt(q1 * iq)
     s1, c1 = h * n1, a * n1
     s2, c2 = h * n2, b * n2
-    return th1, th2, h, a, b, s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
+    th1 = math.atan2(h, a)
+    th2 = math.atan2(h, b)
+    return th1, th2, h, a, b, s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2, inv_d
+
+
+@njit(cache=True)
+def _frame(d, r1, r2):
+    """``_frame_full`` without ``inv_d``: ``th1, th2, h, a, b, s1, c1, s2, c2, sS, cS``."""
+    return _frame_full(d, r1, r2)[:11]
+
+
+@njit(cache=True)
+def _segment(th, s, c):
+    """``2 th - sin 2 th`` (twice a circular segment of the lens over r^2, Fig. 10) with
+    ``sin 2 th = 2 s c`` from the frame: the series below 2 th = 1, no libm ``sin`` above."""
+    x = 2.0 * th
+    if x < 1.0:
+        return _x_minus_sin(x)
+    return x - 2.0 * s * c
 
 
 @njit(cache=True)
@@ -335,23 +378,19 @@ def _pieces(w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs):
 
 @njit(cache=True)
 def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
-    """Solve for the redistribution angle; returns ``(w, sin(w/2), cos(w/2), binding)``.
+    """Redistribution angle: first root of ``min(target - G, m_i, m_j)`` (Fig. 10, A2 = A1).
 
-    ``binding`` is -1 when ``G(w) = target`` holds (uncapped), 0 or 1 when the cap binds (the
-    tangency margin of disk i or j is 0 at ``w``).
-
-    The answer ``w* = min(w_G, w_max)`` (``w_G``: root of ``G = target``, increasing on
-    [0, w_max]; ``w_max``: first root of either margin) is the single sign change on
-    ``(0, pi - max th)`` of ``psi = min(target - G, m_i, m_j)``: all three are positive before
-    ``w*``; past it, ``target - G < 0`` up to ``w_max`` and a margin is negative from ``w_max`` on
-    (each margin has a single root there, docs/model-contact.md). Safeguarded Newton on ``psi``:
-    each iterate narrows the bracket by the sign of ``psi``, the next one is the first root that
-    the three Newton steps predict, a step that leaves the bracket is replaced by bisection.
+    ``target - G`` falls through 0 where the cusp holds half the lens; a margin falls through 0 at
+    the cap. Below the root all three are positive, above it one is negative, so one safeguarded
+    Newton on the piece that predicts the first root solves the uncapped and the capped case
+    alike (``binding``: -1 the area, 0 or 1 the margin of disk i or j, the cap).
     Converged when that step is below 1e-12 relative, or is below 1e-6 relative and leaves a
-    Newton error ``|f''/(2f')| step^2`` below 1e-13 relative; the step is then applied. Near the root the steps are small and the half-angle sine and cosine are moved by
-    a rotation instead of a libm call. ``w_guess`` in ``(0, pi - max th)`` starts the iteration
-    there (a warm start: the angle of the same pair a little earlier); otherwise it starts from the
-    quadratic estimate G ~ r1 r2 sin(S) w^2 / 2.
+    Newton error ``|f''/(2f')| step^2`` below 1e-13 relative; the step is then applied. Near the
+    root the steps are small and the half-angle sine and cosine are moved by a rotation instead
+    of a libm call. ``w_guess`` in ``(0, pi - max th)`` starts the iteration there (a warm start:
+    the angle of the same pair a little earlier); otherwise it starts from the quadratic estimate
+    G ~ r1 r2 sin(S) w^2 / 2. The pieces are compared by products, not quotients: an iteration
+    divides once, by the slope of the piece it follows.
     """
     lo = 0.0
     hi = math.pi - max(th1, th2)  # both margins are negative there (docs/model-contact.md)
@@ -375,23 +414,30 @@ def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
         else:
             lo = w
         # first root predicted by the Newton steps of the three pieces (each piece falls through
-        # its root, so only a negative slope predicts one); curv = |f'' / (2 f')| of that piece
-        wn = math.inf
+        # its root, so only a negative slope predicts one): a margin's root w - m/m' comes first
+        # iff m < step (-m'), which needs no division; slope, f'' of the piece followed
+        step = math.inf
         piece = -2
-        curv = math.inf
+        slope = 1.0
+        second = math.inf
         if gw > 0.0:
-            wn, piece, curv = w + f / gw, -1, abs(0.5 * gww / gw)
-        if mi_w < 0.0 and w - mi / mi_w < wn:
-            wn, piece, curv = w - mi / mi_w, 0, abs(0.5 * mi_ww / mi_w)
-        if mj_w < 0.0 and w - mj / mj_w < wn:
-            wn, piece, curv = w - mj / mj_w, 1, abs(0.5 * mj_ww / mj_w)
+            step, piece, slope, second = f / gw, -1, gw, gww
+        if mi_w < 0.0 and mi < -step * mi_w:
+            step, piece, slope, second = -mi / mi_w, 0, mi_w, mi_ww
+        if mj_w < 0.0 and mj < -step * mj_w:
+            step, piece, slope, second = -mj / mj_w, 1, mj_w, mj_ww
+        wn = w + step
         # converged (tested first: at the root the step can round to 0, wn = w = lo or hi) when
         # the step is below the tolerance or, for a small step, when the Newton error left after
-        # it, curv * step^2 (+ O(step^3), negligible below 1e-6 relative), is 10x below it
-        step = abs(wn - w)
+        # it, |f'' / (2 f')| step^2 (+ O(step^3), negligible below 1e-6 relative), is 10x below
+        # it: |f''| step^2 <= 0.2 tol wn |f'|, free of division
+        size = abs(step)
         if lo <= wn <= hi and (
-            step <= _W_RTOL * wn
-            or (step <= _NEWTON_ASYMPTOTIC * wn and curv * step * step <= 0.1 * _W_RTOL * wn)
+            size <= _W_RTOL * wn
+            or (
+                size <= _NEWTON_ASYMPTOTIC * wn
+                and abs(second) * size * size <= (0.2 * _W_RTOL) * wn * abs(slope)
+            )
         ):
             sw, cw = _half_angle_move(w, sw, cw, wn)
             return wn, sw, cw, piece
@@ -409,37 +455,41 @@ def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
 @njit(cache=True)
 def _raw_warm(d, r1, r2, w_guess):
     """``raw_contact_length`` plus the angle: ``(lc, dlc/dd, capped, w)`` (Fig. 10)."""
-    th1, th2, h, a, b, s1, c1, s2, c2, ss, cs = _frame(d, r1, r2)
-    target = 0.25 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
+    th1, th2, h, a, b, s1, c1, s2, c2, ss, cs, inv_d = _frame_full(d, r1, r2)
+    target = 0.25 * (r1 * r1 * _segment(th1, s1, c1) + r2 * r2 * _segment(th2, s2, c2))  # A1/2
     if target <= 0.0:
         w, sw, cw, binding = 0.0, 0.0, 1.0, -1
     else:
         w, sw, cw, binding = _solve_angle(
             d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess
         )
-    _, gw, _, _, mi_w, _, _, mj_w, _, ssw, csw, sinw, cosw = _pieces(
-        w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs
-    )
+    # the slope of the binding piece at w (the expressions of _pieces, only those needed)
+    sinw = 2.0 * sw * cw
+    cosw = 1.0 - 2.0 * sw * sw
+    ssw = ss * cosw + cs * sinw  # sin(S + w)
+    csw = cs * cosw - ss * sinw  # cos(S + w)
     # implicit differentiation (docs/model-contact.md): d(th)/dd from r1 cos th1 + r2 cos th2 = d
     # and r1 sin th1 = r2 sin th2 = h
-    dth1 = -b / (h * d)
-    dth2 = -a / (h * d)
-    ds = -1.0 / h
+    inv_h = 1.0 / h
+    dth1 = -b * inv_h * inv_d
+    dth2 = -a * inv_h * inv_d
     if binding < 0:
+        gw = sw * (2.0 * r1 * r2 * (ssw * cw + csw * sw) - (r1 * r1 + r2 * r2) * sw)
         if gw > 0.0:
             gs = 2.0 * r1 * r2 * sw * sw * csw
-            dw = (-h - gs * ds) / gw  # dA1/dd = -2h, so d(A1/2)/dd = -h
+            dw = (gs * inv_h - h) / gw  # dA1/dd = -2h, so d(A1/2)/dd = -h; dS/dd = -1/h
         else:
             dw = 0.0  # w underflowed to 0 (overlap below ~1e-100 of the radii): chord only
     else:
         if binding == 0:
-            s_own, c_own, dth_own, r_other, m_w = s1, c1, dth1, r2, mi_w
+            s_own, c_own, dth_own, r_other = s1, c1, dth1, r2
         else:
-            s_own, c_own, dth_own, r_other, m_w = s2, c2, dth2, r1, mj_w
+            s_own, c_own, dth_own, r_other = s2, c2, dth2, r1
+        q_own = c_own * cw - s_own * sw  # cos(th_own + w/2)
         m_s = 2.0 * r_other * csw * cw
-        m_th = -d * (c_own * cw - s_own * sw)  # -d cos(th_own + w/2)
+        m_w = m_s - r_other * ssw * sw - 0.5 * d * q_own
         m_d = -(s_own * cw + c_own * sw)  # -sin(th_own + w/2)
-        dw = -(m_s * ds + m_th * dth_own + m_d) / m_w
+        dw = (m_s * inv_h + d * q_own * dth_own - m_d) / m_w  # m_th = -d cos(th_own + w/2)
     sp1, cp1 = s1 * cosw + c1 * sinw, c1 * cosw - s1 * sinw  # sin, cos of th1 + w
     sp2, cp2 = s2 * cosw + c2 * sinw, c2 * cosw - s2 * sinw
     lc = r1 * sp1 + r2 * sp2
