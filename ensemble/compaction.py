@@ -39,6 +39,8 @@ __all__ = [
 G_MM_S2 = 9810.0
 # recent triangulations kept for reuse when the lattice swaps back (see the REBUILD branch)
 RECENT_TRIANGULATIONS = 6
+# a triangulation taken back within this many steps of its last use predicts from its own history
+PRED_MEMORY = 25
 KG_M3_TO_T_MM3 = 1e-12
 
 # Regularised virtual bars (docs/robustness.md). The banded Cholesky tells a mechanism from a soft
@@ -163,6 +165,19 @@ class _Work:
         self.fac = np.zeros(1, np.int64)  # 1: ab holds a usable factor
         # each edge's last binder redistribution angle: the start of its next angle solve
         self.edge_w = np.full(ne, -1.0)
+        # the Newton predictor's history of free increments computed with this triangulation
+        # (kernels.stepper._predict), its state, and the last step it was updated at
+        self.uxp = np.zeros((S.N_PRED_HISTORY, n))
+        self.uyp = np.zeros((S.N_PRED_HISTORY, n))
+        self.pstate = np.zeros(2, np.int64)
+        self.last_step = -1
+
+    def take_history(self, other: _Work, step: int) -> None:
+        """Start from ``other``'s predictor history unless this one's is recent (PRED_MEMORY)."""
+        if self.last_step < 0 or step - self.last_step > PRED_MEMORY:
+            self.uxp[:] = other.uxp
+            self.uyp[:] = other.uyp
+            self.pstate[:] = other.pstate
 
 
 def compact(cfg: Config, packing: Packing, progress: bool = False) -> CompactionResult:
@@ -209,9 +224,6 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     rec = np.zeros((len(rec_steps), S.N_REC))
     istate = np.zeros(S.N_ISTATE, np.int64)
     fstate = np.zeros(S.N_FSTATE)
-    # the free increments of the last steps (the Newton predictor, kernels.stepper)
-    uxp = np.zeros((S.N_PRED_HISTORY, n))
-    uyp = np.zeros((S.N_PRED_HISTORY, n))
     snapshots: list[pd.DataFrame] = []
     # the binder envelope peak depends on the two total radii only: once per pair of radius classes
     pcls, peak_d, peak_lc = envelope_table(rp)
@@ -244,7 +256,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 c.bar_cutoff, c.cutoff_growth, c.max_retriangulations, c.tolerance,
                 c.max_newton_iterations, c.max_verification_loops, c.core_overlap_tolerance,
                 rec_steps, stop_steps, chunk,
-                rec, istate, fstate, uxp, uyp,
+                rec, istate, fstate, work.uxp, work.uyp, work.pstate,
                 work.keep, work.bar_i, work.bar_j, work.bar_n, work.bar_type, work.bar_d,
                 work.ab, work.g, work.du, work.fixed, sup.fix_x, sup.fix_y, sup.px, sup.py,
                 sup.react, sup.vw_x, sup.vw_y, work.fixed_f, work.fac, sup.hold_until,
@@ -257,11 +269,15 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 raise SimulationError(
                     f"non-finite particle position after {where(step)}"
                 )
+            work.last_step = step
             if code == S.REBUILD:
                 # Near-co-circular centres can make the Delaunay triangulation swap back and forth
                 # between a few states as the packing creeps. A recent triangulation that passes
                 # the check is, by the Delaunay lemma, the triangulation now: take it back instead
                 # of calling Qhull again.
+                # Each triangulation keeps the predictor history of the steps computed with it:
+                # a lattice that flips back starts from the increments of its own bars.
+                prev = work
                 for k, (t_old, w_old) in enumerate(recent):
                     if k > 0 and delaunay_still_valid(x, y, t_old.triangles, t_old.quads, t_old.hull, scale):
                         recent.insert(0, recent.pop(k))
@@ -276,6 +292,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                     if not tri.always_rebuild:
                         recent.insert(0, (tri, work))
                         del recent[RECENT_TRIANGULATIONS:]
+                work.take_history(prev, step)
                 istate[S.I_REBUILT] = 1
                 continue
             if code == S.SINGULAR:

@@ -79,11 +79,13 @@ I_REBUILT = 3  # 1 when the triangulation was just rebuilt (skip the validity ch
 I_FAIL_ROW = 4  # failing degree of freedom of a singular matrix / step of a failure
 I_REBUILDS = 5  # full triangulation rebuilds so far
 I_VERIFY = 6  # verification re-solves so far
-I_PRED = 7  # accepted steps in the predictor's history (uxp, uyp)
-I_PRED_KIND = 8  # the predictor candidate in use (_predict)
-I_ASSEMBLIES = 9  # force-and-stiffness assemblies so far
-I_FACTORS = 10  # factorisations so far
-N_ISTATE = 11
+I_ASSEMBLIES = 7  # force-and-stiffness assemblies so far
+I_FACTORS = 8  # factorisations so far
+N_ISTATE = 9
+
+# pstate slots (the predictor's state, kept with its history uxp, uyp)
+P_COUNT = 0  # accepted steps in the history
+P_KIND = 1  # the candidate in use (_predict)
 
 # fstate slots
 F_MAX_RES = 0
@@ -296,7 +298,7 @@ def run_steps(
     # stop schedule: record steps (sorted), stop steps (sorted), progress chunk
     record_steps, stop_steps, chunk,
     # outputs and work arrays
-    rec, istate, fstate, uxp, uyp,
+    rec, istate, fstate, uxp, uyp, pstate,
     keep, bar_i, bar_j, bar_n, bar_type, bar_d, ab, g, du, fixed,
     fix_x, fix_y, px, py, react, vw_x, vw_y, fixed_f, fac, hold_until,
     pcls, peak_d, peak_lc, edge_w,
@@ -385,7 +387,7 @@ def run_steps(
             status = 0
             changes = 0
             # predictor (docs/model.md): the candidate of _predict that foresaw the last step best
-            kind = istate[I_PRED_KIND]
+            kind = pstate[P_KIND]
             for i in range(n):
                 ux[i] = _predict(uxp, i, kind)
                 uy[i] = _predict(uyp, i, kind)
@@ -486,9 +488,9 @@ def run_steps(
                 perr[k] += ex * ex + ey * ey
         best = 0
         for k in range(1, N_PRED_KINDS):
-            if istate[I_PRED] >= PRED_NEEDS[k] and perr[k] < perr[best]:
+            if pstate[P_COUNT] >= PRED_NEEDS[k] and perr[k] < perr[best]:
                 best = k
-        istate[I_PRED_KIND] = best
+        pstate[P_KIND] = best
         for i in range(n):
             x[i] = x0[i] + ux[i]
             y[i] = y0[i] + uy[i]
@@ -497,7 +499,7 @@ def run_steps(
                 uyp[k, i] = uyp[k - 1, i]
             uxp[0, i] = ux[i] if fix_x[i] == FREE else 0.0
             uyp[0, i] = uy[i] if fix_y[i] == FREE else 0.0
-        istate[I_PRED] += 1
+        pstate[P_COUNT] += 1
         if res > fstate[F_MAX_RES]:
             fstate[F_MAX_RES] = res
         fstate[F_LAST_RES] = res
