@@ -278,3 +278,44 @@ def test_final_degree_on_target_and_fractions_sum_to_one():
     np.testing.assert_allclose(s.frac_core + s.frac_binder + s.frac_none, 1.0, atol=1e-12)
     assert (s.n_core + s.n_binder + s.n_none == s.n_bars).all()
     assert s.compactness.is_monotonic_increasing
+
+
+def test_predictor_candidates_are_exact_on_their_own_sequences():
+    """Each predictor candidate (kernels.stepper._predict) reproduces the sequence it is made for."""
+    from kernels.stepper import N_PRED_HISTORY, _predict
+
+    n = 3
+    base = np.array([1.0, -2.0, 0.5])
+    step = np.array([0.1, 0.3, -0.2])
+    # history rows: u_n, u_(n-1), u_(n-2), u_(n-3) of a sequence u_k, next is u_(n+1)
+    linear = np.array([base + step * (N_PRED_HISTORY - 1 - r) for r in range(N_PRED_HISTORY)])
+    nxt = base + step * N_PRED_HISTORY
+    alternating = np.array([base + step * (-1.0) ** r for r in range(N_PRED_HISTORY)])
+    alt_next = base - step  # the state two steps back
+    drifting = np.array([alternating[r] + 0.01 * (N_PRED_HISTORY - 1 - r) for r in range(N_PRED_HISTORY)])
+    for i in range(n):
+        assert _predict(linear, i, 1) == pytest.approx(nxt[i], abs=1e-14)
+        assert _predict(alternating, i, 2) == pytest.approx(alt_next[i], abs=1e-14)
+        # period-2 with a linear drift: 2 u_(n-1) - u_(n-3) carries the drift over two steps
+        assert _predict(drifting, i, 3) == pytest.approx(alt_next[i] + 0.01 * N_PRED_HISTORY, abs=1e-14)
+        assert _predict(linear, i, 0) == linear[0, i]
+
+
+def test_triangulation_keeps_its_predictor_history_only_while_recent():
+    """A triangulation taken back soon predicts from its own steps; an old one from the current."""
+    from ensemble.compaction import PRED_MEMORY, _Work
+
+    x, y, _, _ = random_cluster(2)
+    tri = triangulate(x, y)
+    a, b = _Work(len(x), tri), _Work(len(x), tri)
+    a.uxp[:] = 1.0
+    a.pstate[:] = (7, 1)
+    b.uxp[:] = 2.0
+    b.last_step = 100
+    b.take_history(a, 100 + PRED_MEMORY)  # recent: keeps its own
+    assert np.all(b.uxp == 2.0)
+    b.take_history(a, 101 + PRED_MEMORY)  # too old: takes the current one's
+    assert np.all(b.uxp == 1.0) and list(b.pstate) == [7, 1]
+    fresh = _Work(len(x), tri)
+    fresh.take_history(a, 5)  # a new triangulation starts from the current history
+    assert np.all(fresh.uxp == 1.0)
