@@ -6,7 +6,13 @@ cap, near core contact) is ~50x slower than a plain binder bar, so it is timed o
 
 A second table times the binder geometry alone (``kernels.contact.binder_contact_warm``, with the
 pair's envelope peak given, as the assembly does): a cold angle solve against one started from the
-angle solved at a distance 1e-4 (one time step) or 1e-7 (one Newton iteration) relative away.
+angle solved at a distance 1e-4 (one time step) or 1e-7 (one Newton iteration) relative away,
+and ``binder_contact_predicted`` started from the state (d, w, dw/dd) solved there.
+
+Measured (2 shared cores, ns a call; small overlap / large overlap below the cap / 20:1 capped):
+before 62fb445: cold 256/260/220, warm 1e-4 195/184/156, warm 1e-7 158/164/130;
+after: cold 217/223/183, warm 1e-4 154/134/115, warm 1e-7 123/116/94,
+predicted 1e-4 124/118/118, predicted 1e-7 94/88/85.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import time
 import numpy as np
 from numba import njit
 
-from kernels.contact import binder_contact_warm, envelope_peak
+from kernels.contact import binder_contact_predicted, binder_contact_warm, envelope_peak
 from kernels.laws import bar_force
 
 N_CALLS = 1_000_000
@@ -55,10 +61,12 @@ PERTURBATIONS = (1e-4, 1e-7)
 
 @njit(cache=True)
 def _guesses(d, r1, r2, d_peak, lc_peak):
+    """The angles at d and their d-derivatives (the per-bar state of the predicted start)."""
     w = np.empty(d.shape[0])
+    dw = np.empty(d.shape[0])
     for k in range(d.shape[0]):
-        w[k] = binder_contact_warm(d[k], r1, r2, d_peak, lc_peak, -1.0)[3]
-    return w
+        _, _, _, w[k], dw[k] = binder_contact_predicted(d[k], r1, r2, d_peak, lc_peak, 0.0, -1.0, 0.0)
+    return w, dw
 
 
 @njit(cache=True)
@@ -73,29 +81,49 @@ def _geometry_loop(n, d, w_guess, rel, r1, r2, d_peak, lc_peak):
     return acc
 
 
-def _median_ns(calls, *args):
-    """Median ns per call of ``_geometry_loop(calls, *args)`` over REPEATS runs."""
-    _geometry_loop(10, *args)  # compile / warm
+@njit(cache=True)
+def _predicted_loop(n, d, w_prev, dw_prev, rel, r1, r2, d_peak, lc_peak):
+    """n calls of binder_contact_predicted at d (1 + rel) from the state (d, w, dw/dd) at d."""
+    acc = 0.0
+    m = d.shape[0]
+    for k in range(n):
+        i = k % m
+        lc, dlc, _, w, dw = binder_contact_predicted(
+            d[i] * (1.0 + rel), r1, r2, d_peak, lc_peak, d[i], w_prev[i], dw_prev[i]
+        )
+        acc += lc + dlc + w + dw
+    return acc
+
+
+def _median_ns(calls, *args, loop=_geometry_loop):
+    """Median ns per call of ``loop(calls, *args)`` over REPEATS runs."""
+    loop(10, *args)  # compile / warm
     times = []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
-        _geometry_loop(calls, *args)
+        loop(calls, *args)
         times.append(time.perf_counter() - t0)
     return np.median(times) / calls * 1e9
 
 
 def geometry_table():
-    """Median ns per ``binder_contact_warm`` call: cold, and warm from d perturbed by 1e-4, 1e-7."""
+    """Median ns per call: cold, warm (``binder_contact_warm``) and predicted
+    (``binder_contact_predicted``) from the state at d, evaluated at d perturbed by 1e-4, 1e-7."""
     head = "".join(f"{'warm ' + format(p, '.0e'):>12s}" for p in PERTURBATIONS)
+    head += "".join(f"{'pred ' + format(p, '.0e'):>12s}" for p in PERTURBATIONS)
     print(f"\n{'binder geometry (ns/call)':40s} {'cold':>10s}{head}")
     for name, (_, d0, spread, _, _, rp_i, rp_j) in CASES.items():
         d_peak, lc_peak = envelope_peak(rp_i, rp_j)
         d = d0 + spread * (np.arange(N_POINTS) / N_POINTS - 0.5)
-        guess = _guesses(d, rp_i, rp_j, d_peak, lc_peak)
+        guess, slope = _guesses(d, rp_i, rp_j, d_peak, lc_peak)
         cold = np.full(N_POINTS, -1.0)
         pair = (rp_i, rp_j, d_peak, lc_peak)
         row = [_median_ns(GEOMETRY_CALLS, d, cold, 1e-4, *pair)]
         row += [_median_ns(GEOMETRY_CALLS, d, guess, rel, *pair) for rel in PERTURBATIONS]
+        row += [
+            _median_ns(GEOMETRY_CALLS, d, guess, slope, rel, *pair, loop=_predicted_loop)
+            for rel in PERTURBATIONS
+        ]
         print(f"{name:40s} {row[0]:10.1f}" + "".join(f"{x:12.1f}" for x in row[1:]))
 
 

@@ -44,6 +44,7 @@ __all__ = [
     "binder_contact",
     "binder_contact_cached",
     "binder_contact_warm",
+    "binder_contact_predicted",
     "envelope_peak",
     "binder_contact_length",
     "effective_binder_area",
@@ -455,6 +456,13 @@ def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
 @njit(cache=True)
 def _raw_warm(d, r1, r2, w_guess):
     """``raw_contact_length`` plus the angle: ``(lc, dlc/dd, capped, w)`` (Fig. 10)."""
+    lc, dlc, capped, w, _ = _raw_warm_full(d, r1, r2, w_guess)
+    return lc, dlc, capped, w
+
+
+@njit(cache=True)
+def _raw_warm_full(d, r1, r2, w_guess):
+    """``_raw_warm`` plus the angle's slope: ``(lc, dlc/dd, capped, w, dw/dd)`` (Fig. 10)."""
     th1, th2, h, a, b, s1, c1, s2, c2, ss, cs, inv_d = _frame_full(d, r1, r2)
     target = 0.25 * (r1 * r1 * _segment(th1, s1, c1) + r2 * r2 * _segment(th2, s2, c2))  # A1/2
     if target <= 0.0:
@@ -494,7 +502,7 @@ def _raw_warm(d, r1, r2, w_guess):
     sp2, cp2 = s2 * cosw + c2 * sinw, c2 * cosw - s2 * sinw
     lc = r1 * sp1 + r2 * sp2
     dlc = r1 * cp1 * (dth1 + dw) + r2 * cp2 * (dth2 + dw)
-    return lc, dlc, binding >= 0, w
+    return lc, dlc, binding >= 0, w, dw
 
 
 @njit(cache=True)
@@ -720,25 +728,68 @@ def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
         The solved redistribution angle [rad]; -1 where no angle is solved (no overlap, envelope
         hold, one circle inside the other).
     """
+    lc, dlc, capped, w, _ = _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
+    return lc, dlc, capped, w
+
+
+@njit(cache=True)
+def _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
+    """``binder_contact_warm`` plus ``dw/dd`` (0 where no angle is solved)."""
     d, r1, r2 = d_mm, r1_mm, r2_mm
     rs = r1 + r2
     if d >= rs:
-        return 0.0, 0.0, False, -1.0
+        return 0.0, 0.0, False, -1.0, 0.0
     if d_peak > 0.0 and d < d_peak:
-        return lc_peak, 0.0, True, -1.0
+        return lc_peak, 0.0, True, -1.0, 0.0
     inside = d <= abs(r1 - r2)
     if inside:
         # no lens tip: evaluate at the internal tangency (relative offset keeps h > 0)
         d = abs(r1 - r2) + _D_INSIDE_RTOL * rs
-    lc, dlc, capped, w = _raw_warm(d, r1, r2, w_guess)
-    if dlc <= _FLAT_SLOPE * lc / rs:
+    lc, dlc, capped, w, dw = _raw_warm_full(d, r1, r2, w_guess)
+    if dlc * rs <= _FLAT_SLOPE * lc:  # dlc <= _FLAT_SLOPE lc / rs, without the division
         if inside:
-            return lc, 0.0, True, -1.0
-        return lc, dlc, capped, w
+            return lc, 0.0, True, -1.0, 0.0
+        return lc, dlc, capped, w, dw
     # Past the peak (only the capped branch can rise with d). The peak is either the kink at the
     # cap onset d_k (F = 2 G(w_max) - A1 changes sign) or a smooth maximum of the capped branch.
     _, lc_p = _peak_from(d, lc, r1, r2)
-    return lc_p, 0.0, True, -1.0
+    return lc_p, 0.0, True, -1.0, 0.0
+
+
+@njit(cache=True)
+def binder_contact_predicted(d_mm, r1_mm, r2_mm, d_peak, lc_peak, d_prev, w_prev, dw_prev):
+    """``binder_contact_warm`` started from a first-order prediction of the angle.
+
+    The caller keeps three numbers per bar, those of its last evaluation: the distance ``d_prev``
+    and the returned angle ``w_prev`` and slope ``dw_prev``; the solve then starts from
+    ``w_prev + dw_prev (d - d_prev)``, whose error is O((d - d_prev)^2): ~1e-8 relative after a
+    time step (1e-4 relative in d), ~1e-14 between Newton iterations, so one Newton iteration
+    (its step's error |f''/(2f')| step^2 checked, as always) closes the solve where the plain
+    warm start needs two after a time step. Any state gives the same root (the solve keeps its
+    bracket and safeguards); ``w_prev < 0`` (no angle before) starts cold.
+
+    Parameters
+    ----------
+    d_mm, r1_mm, r2_mm, d_peak, lc_peak : float
+        As in :func:`binder_contact_warm`.
+    d_prev, w_prev, dw_prev : float
+        The bar's distance [mm], angle [rad] and ``dw/dd`` [rad/mm] of its last evaluation (the
+        ``d_mm`` passed then and the last two values returned); ``w_prev = -1`` for none.
+
+    Returns
+    -------
+    lc_mm, dlc_dd : float
+        Contact length [mm] and its d-derivative [-] (Fig. 10, after the envelope).
+    capped : bool
+        True when the redistribution cap or the envelope binds.
+    w, dw_dd : float
+        The solved angle [rad] (-1 where none is solved, as in :func:`binder_contact_warm`) and
+        its d-derivative [rad/mm] (0 where none is solved): the next call's ``w_prev, dw_prev``.
+    """
+    w_guess = w_prev
+    if w_prev > 0.0:
+        w_guess = w_prev + dw_prev * (d_mm - d_prev)  # NaN or out of bracket: cold (safe)
+    return _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
 
 
 @njit(cache=True)

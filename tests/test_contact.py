@@ -300,15 +300,18 @@ def test_warm_start_gives_the_cold_result(r1, r2, f, kind, rel, sign):
         _assert_same(got, ref, d, r1, r2)
 
 
+@pytest.mark.parametrize("predicted", [False, True])
 @pytest.mark.parametrize("r1, r2, flags_seen", [
     (5.2, 4.095, {False, True}),  # cap onset = envelope peak (the kink)
     (1.3, 1.3, {False, True}),  # equal radii: cap onset at d = pi R / 2, no envelope
     (5.0, 1.0, {False, True}),  # a capped branch between the onset and the envelope peak
     (20.0, 1.0, {True}),  # capped at any overlap
 ])
-def test_warm_start_along_a_creeping_compaction(r1, r2, flags_seen):
+def test_warm_start_along_a_creeping_compaction(r1, r2, flags_seen, predicted):
     """What the simulator does: d shrinks (then grows back) by 1e-4 relative a step, each call
-    started from the previous step's angle; through the cap onset and into the envelope."""
+    started from the previous step's angle (or, predicted, from the previous evaluation's angle
+    and slope); through the cap onset and into the envelope. Each step is evaluated twice, the
+    second time 1e-7 relative away (the next Newton iteration of the same step)."""
     rs = r1 + r2
     d_p, lc_p = c.envelope_peak(r1, r2)
     d_end = max(abs(r1 - r2), 0.7 * rs) if d_p < 0 else 0.995 * d_p
@@ -316,14 +319,64 @@ def test_warm_start_along_a_creeping_compaction(r1, r2, flags_seen):
     path = rs * (1.0 - 1e-4) ** np.arange(1, n + 1)
     flags = set()
     for d_seq in (path, path[::-1]):
-        w = -1.0
-        for d in d_seq:
-            got = c.binder_contact_warm(d, r1, r2, d_p, lc_p, w)
-            ref = c.binder_contact_warm(d, r1, r2, d_p, lc_p, -1.0)
-            _assert_same(got, ref, d, r1, r2)
-            flags.add(got[2])
-            w = got[3]
+        w, dw, d_prev = -1.0, 0.0, 0.0
+        for d_step in d_seq:
+            for d in (d_step, d_step * (1.0 + 1e-7)):
+                ref = c.binder_contact_warm(d, r1, r2, d_p, lc_p, -1.0)
+                if predicted:
+                    got = c.binder_contact_predicted(d, r1, r2, d_p, lc_p, d_prev, w, dw)
+                    dw, d_prev = got[4], d
+                else:
+                    got = c.binder_contact_warm(d, r1, r2, d_p, lc_p, w)
+                _assert_same(got[:4], ref, d, r1, r2)
+                flags.add(got[2])
+                w = got[3]
     assert flags == flags_seen  # the path did cross the cap onset (or into the envelope)
+
+
+state_kind = st.sampled_from(["exact", "stale", "none", "huge slope", "nan slope", "nan d"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(r1=radius, r2=radius, f=st.floats(1e-6, 1.02), kind=state_kind,
+       rel=st.floats(1e-8, 1e-1), sign=st.sampled_from([-1.0, 1.0]))
+@example(r1=5.2, r2=4.095, f=0.02, kind="exact", rel=1e-4, sign=1.0)  # small overlap, a step
+@example(r1=4.0, r2=0.3, f=0.3, kind="exact", rel=1e-2, sign=-1.0)  # capped, 13:1
+def test_predicted_start_gives_the_cold_result(r1, r2, f, kind, rel, sign):
+    """binder_contact_predicted from the state of an evaluation at d (1 + rel), right or wrong
+    (stale slope, none, huge or NaN), gives the cold values, and its dw/dd is the slope of w."""
+    rs, lo = r1 + r2, abs(r1 - r2)
+    d = rs - f * (rs - lo)  # f > 1: one circle inside the other
+    d0 = d * (1.0 + sign * rel)
+    if d <= 0.0 or d0 <= 0.0:
+        return
+    d_p, lc_p = c.envelope_peak(r1, r2)
+    state = c.binder_contact_predicted(d0, r1, r2, d_p, lc_p, 0.0, -1.0, 0.0)
+    d_prev, w_prev, dw_prev = d0, state[3], state[4]
+    if kind == "stale":
+        dw_prev = -dw_prev
+    elif kind == "none":
+        w_prev = -1.0
+    elif kind == "huge slope":
+        dw_prev = 1e12
+    elif kind == "nan slope":
+        dw_prev = math.nan
+    elif kind == "nan d":
+        d_prev = math.nan
+    ref = c.binder_contact_warm(d, r1, r2, d_p, lc_p, -1.0)
+    got = c.binder_contact_predicted(d, r1, r2, d_p, lc_p, d_prev, w_prev, dw_prev)
+    assert all(np.isfinite(got[:2])) and np.isfinite(got[4])
+    _assert_same(got[:4], ref, d, r1, r2)
+    e = 1e-4 * min(rs - d, d - lo)  # well inside the lens regime
+    if got[3] > 0.0 and e > 0.0:
+        # central difference at 1e-4 of the overlap (w varies on that scale): truncation ~1e-8
+        # and rounding ~1e-12 / 1e-4 of the slope; 1e-5 relative (or of w / overlap), unless the
+        # cap flag differs across the stencil (a kink in w at the cap onset)
+        w_p = c.binder_contact_warm(d + e, r1, r2, d_p, lc_p, -1.0)
+        w_m = c.binder_contact_warm(d - e, r1, r2, d_p, lc_p, -1.0)
+        if w_p[2] == w_m[2] == got[2] and w_p[3] > 0.0 and w_m[3] > 0.0:
+            assert got[4] == pytest.approx((w_p[3] - w_m[3]) / (2 * e), rel=1e-5,
+                                           abs=1e-5 * got[3] / (rs - d))
 
 
 def test_angle_pieces_derivatives_match_finite_differences():
