@@ -57,7 +57,7 @@ def unit_costs(cfg, x, y, rc, rp):
     uys = (uy0 * (1 - 1e-4), uy0 * (1 + 1e-4))  # two iterates: the bar lengths change between calls
 
     table = envelope_table(rp)
-    bw = np.full(nb, -1.0)  # warm angles: after the first call, each bar starts from its last
+    bw = np.full((nb, 3), -1.0)  # warm angles: after the first call, each bar starts from its last
     calls = [0]
 
     def asm():

@@ -163,8 +163,9 @@ class _Work:
         self.fixed = np.zeros(2 * n, np.bool_)
         self.fixed_f = np.zeros(2 * n, np.bool_)  # supports the factor in ab was made with
         self.fac = np.zeros(1, np.int64)  # 1: ab holds a usable factor
-        # each edge's last binder redistribution angle: the start of its next angle solve
-        self.edge_w = np.full(ne, -1.0)
+        # each edge's last binder redistribution (distance, angle, d-derivative): the start of
+        # its next angle solve (kernels.assembly.assemble)
+        self.edge_w = np.full((ne, 3), -1.0)
         # the Newton predictor's history of free increments computed with this triangulation
         # (kernels.stepper._predict), its state, and the last step it was updated at
         self.uxp = np.zeros((S.N_PRED_HISTORY, n))

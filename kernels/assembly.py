@@ -20,6 +20,9 @@ from numba import njit
 
 from kernels.laws import bar_force_warm, binder_force_warm, core_contact_stiffness
 
+# _frozen_force's angle for a bar it did not evaluate: the bar's state is kept
+KEEP_STATE = -2.0
+
 
 def no_envelope_table(n: int):
     """``pcls, peak_d, peak_lc`` that make every bar find its envelope peak as needed."""
@@ -43,12 +46,13 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
     kt = kv
     rcs = rc_i + rc_j
     if typ == 0 and not (rcs > 0.0 and d <= rcs):
-        return N, kt, 0, w_guess
+        return N, kt, 0, KEEP_STATE, 0.0
     rps = rp_i + rp_j
     out = 1
     w = -1.0
+    dw = 0.0
     if rps > rcs and d < rps:
-        nb, kb, w = binder_force_warm(d, d0, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess)
+        nb, kb, w, dw = binder_force_warm(d, d0, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess)
         N += nb
         kt += kb
     if rcs > 0.0 and (d <= rcs or typ == 2):
@@ -56,7 +60,7 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
         N += k * (rcs - d)
         kt += k
         out = 2
-    return N, kt, out, w
+    return N, kt, out, w, dw
 
 
 @njit(cache=True)
@@ -74,9 +78,10 @@ def assemble(
     ``peak_d``, ``peak_lc``: each particle's radius class and the envelope peaks of the class pairs
     (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without
     ``with_k`` only the forces are assembled (``ab`` is left alone: it holds a factor). Writes each bar's force, type and length into ``bar_n``,
-    ``bar_type`` and ``bar_d``. ``bar_w``: each bar's binder redistribution angle (Fig. 10), read
-    as the start of its angle solve and overwritten with the solved one (-1: none known); the
-    result does not depend on it, only the cost of the solve.
+    ``bar_type`` and ``bar_d``. ``bar_w`` (``(nbars, 3)``): each bar's last evaluation of the
+    binder redistribution (Fig. 10), the distance, the angle (-1: none) and its d-derivative; the
+    angle solve starts from their first-order prediction and overwrites them. The result does not
+    depend on them (to the 1e-12 of the angle solve), only the cost of the solve.
     """
     ndof = 2 * x0.shape[0]
     for r in range(ndof):
@@ -106,15 +111,22 @@ def assemble(
         nx = dx / d0
         ny = dy / d0
         d = d0 + nx * (ux[j] - ux[i]) + ny * (uy[j] - uy[i])
+        # start of the angle solve: first-order prediction from the bar's last evaluation
+        wg = bar_w[e, 1]
+        if wg > 0.0:
+            wg += bar_w[e, 2] * (d - bar_w[e, 0])
         if not frozen:
-            N, kt, typ, w = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv,
-                                           peak_d[pcls[i], pcls[j]], peak_lc[pcls[i], pcls[j]],
-                                           bar_w[e])
+            N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
+                                               kv, peak_d[pcls[i], pcls[j]],
+                                               peak_lc[pcls[i], pcls[j]], wg)
         else:
-            N, kt, typ, w = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv,
-                                          bar_type[e], peak_d[pcls[i], pcls[j]],
-                                          peak_lc[pcls[i], pcls[j]], bar_w[e])
-        bar_w[e] = w
+            N, kt, typ, w, dw = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
+                                              kv, bar_type[e], peak_d[pcls[i], pcls[j]],
+                                              peak_lc[pcls[i], pcls[j]], wg)
+        if w != KEEP_STATE:
+            bar_w[e, 0] = d
+            bar_w[e, 1] = w
+            bar_w[e, 2] = dw
         bar_n[e] = N
         bar_type[e] = typ
         bar_d[e] = d

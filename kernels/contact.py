@@ -836,7 +836,7 @@ def effective_binder_area(d_mm, r1_mm, r2_mm, d_peak=-1.0, lc_peak=0.0):
     scales with the square of the particle size as in 3D. ``d_peak``, ``lc_peak``: the pair's
     envelope peak when the caller has it (:func:`envelope_peak`), else computed as needed.
     """
-    area, darea, _ = effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, -1.0)
+    area, darea, _, _ = effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, -1.0)
     return area, darea
 
 
@@ -844,11 +844,12 @@ def effective_binder_area(d_mm, r1_mm, r2_mm, d_peak=-1.0, lc_peak=0.0):
 def effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     """:func:`effective_binder_area` with the angle solve started from ``w_guess`` [rad].
 
-    Returns ``(area_mm2, darea_dd_mm, w)``; ``w`` as in :func:`binder_contact_warm` (-1 where no
-    angle is solved), to be passed back as the guess of the next evaluation of the same pair.
+    Returns ``(area_mm2, darea_dd_mm, w, dw_dd)``: the solved angle and its d-derivative as in
+    :func:`binder_contact_predicted` (-1 and 0 where no angle is solved), from which the caller
+    predicts the guess of the next evaluation of the same pair.
     """
-    lc, dlc, _, w = binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
-    return 0.25 * math.pi * lc * lc, 0.5 * math.pi * lc * dlc, w
+    lc, dlc, _, w, dw = _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
+    return 0.25 * math.pi * lc * lc, 0.5 * math.pi * lc * dlc, w, dw
 
 
 @njit(cache=True)

@@ -103,7 +103,7 @@ def binder_force(d, d_start, rp_i, rp_j, E, eta, dt, d_peak=-1.0, lc_peak=0.0):
     ``A_ef,b = pi (lc/2)^2`` from the binder redistribution (Fig. 10, ``kernels.contact``), with its
     derivative from implicit differentiation. Zero for ``d >= rp_i + rp_j``; no tension cut here.
     """
-    N, kt, _ = binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, -1.0)
+    N, kt, _, _ = binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, -1.0)
     return N, kt
 
 
@@ -111,15 +111,15 @@ def binder_force(d, d_start, rp_i, rp_j, E, eta, dt, d_peak=-1.0, lc_peak=0.0):
 def binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess):
     """:func:`binder_force` with the redistribution angle solve started from ``w_guess`` [rad].
 
-    Returns ``(N, kt, w)``: ``w`` is the solved angle (-1 where none is solved), the guess for the
-    next evaluation of the same bar (``kernels.contact.binder_contact_warm``; any guess gives the
-    same root).
+    Returns ``(N, kt, w, dw_dd)``: the solved angle (-1 where none is solved) and its
+    d-derivative, from which the caller predicts the guess of the next evaluation of the same bar
+    (``kernels.contact.binder_contact_predicted``; any guess gives the same root).
     """
     if d >= rp_i + rp_j:
-        return 0.0, 0.0, -1.0
-    area, darea, w = effective_binder_area_warm(d, rp_i, rp_j, d_peak, lc_peak, w_guess)
+        return 0.0, 0.0, -1.0, 0.0
+    area, darea, w, dw = effective_binder_area_warm(d, rp_i, rp_j, d_peak, lc_peak, w_guess)
     sigma, dsigma = binder_stress(d, d_start, rp_i, rp_j, E, eta, dt)
-    return sigma * area, -(dsigma * area + sigma * darea), w
+    return sigma * area, -(dsigma * area + sigma * darea), w, dw
 
 
 @njit(cache=True)
@@ -187,7 +187,7 @@ def bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak=-1.
     ``k (rc_i + rc_j - d)``; every bar adds the virtual spring. A contact force below 0 (tension)
     leaves only the virtual spring and type 0.
     """
-    N, kt, bar_type, _ = bar_force_warm(
+    N, kt, bar_type, _, _ = bar_force_warm(
         d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak, lc_peak, -1.0
     )
     return N, kt, bar_type
@@ -197,9 +197,10 @@ def bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak=-1.
 def bar_force_warm(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak, lc_peak, w_guess):
     """:func:`bar_force` with the binder angle solve started from ``w_guess`` [rad].
 
-    Returns ``(N, kt, bar_type, w)``; ``w`` (the solved redistribution angle, -1 where none is
-    solved) is the guess for the next evaluation of the same bar: the lattice engine keeps one per
-    bar across Newton iterations and time steps (``kernels.assembly.assemble``).
+    Returns ``(N, kt, bar_type, w, dw_dd)``: the solved redistribution angle (-1 where none is
+    solved) and its d-derivative, from which the lattice engine predicts the start of the next
+    evaluation of the same bar, across Newton iterations and time steps
+    (``kernels.assembly.assemble``).
     """
     nv, kvt = virtual_force(d, d_start, kv)
     rc = rc_i + rc_j
@@ -209,16 +210,19 @@ def bar_force_warm(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_pea
     elif d < rs:
         bar_type = BAR_BINDER
     else:
-        return nv, kvt, BAR_NONE, -1.0
+        return nv, kvt, BAR_NONE, -1.0, 0.0
     nc = 0.0
     kc = 0.0
     w = -1.0
+    dw = 0.0
     if rs > rc:
-        nc, kc, w = binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess)
+        nc, kc, w, dw = binder_force_warm(
+            d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess
+        )
     if bar_type == BAR_CORE:
         k = core_contact_stiffness(rc_i, rc_j, ks)
         nc += k * (rc - d)
         kc += k
     if nc < 0.0:
-        return nv, kvt, BAR_NONE, w
-    return nc + nv, kc + kvt, bar_type, w
+        return nv, kvt, BAR_NONE, w, dw
+    return nc + nv, kc + kvt, bar_type, w, dw

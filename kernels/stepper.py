@@ -322,7 +322,7 @@ def run_steps(
     first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
     fac[0] = 0  # the factor is kept in abf, local to a call
     abf = np.empty_like(ab)
-    bar_w = np.empty(edge_i.shape[0])
+    bar_w = np.empty((edge_i.shape[0], 3))
     # the first solution of a step and its supports (taken back when the verifications return to
     # them)
     ux1 = np.empty(n)
@@ -374,7 +374,8 @@ def run_steps(
             for e in range(nb):
                 bar_i[e] = edge_i[keep[e]]
                 bar_j[e] = edge_j[keep[e]]
-                bar_w[e] = edge_w[keep[e]]
+                for c in range(3):
+                    bar_w[e, c] = edge_w[keep[e], c]
                 if abs(x0[bar_i[e]] - x0[bar_j[e]]) + abs(y0[bar_i[e]] - y0[bar_j[e]]) <= ctol:
                     bar_i[0] = bar_i[e]
                     bar_j[0] = bar_j[e]
@@ -470,7 +471,8 @@ def run_steps(
         # accept the step
         istate[I_NEWTON] += it_step
         for e in range(nb):
-            edge_w[keep[e]] = bar_w[e]  # the start of each bar's angle solve in the next step
+            for c in range(3):  # the start of each bar's angle solve in the next step
+                edge_w[keep[e], c] = bar_w[e, c]
         for i in range(n):
             if ux[i] * ux[i] + uy[i] * uy[i] > (MAX_MOVE * rp[i]) ** 2:
                 bar_i[0] = i

@@ -66,7 +66,7 @@ def assemble_dense(x, y, rc, rp, ux, uy, cfg, dt=1e-3, bar_w=None):
         x, y, ux, uy, tri.edge_i, tri.edge_j, ne, tri.perm, rc, rp,
         m.core_stiffness_MPa_per_mm, m.binder_E_MPa, m.binder_viscosity_MPa_s, dt,
         m.virtual_stiffness_N_per_mm, np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero, False, True, *envelope_table(rp),
-        np.full(ne, -1.0) if bar_w is None else bar_w,
+        np.full((ne, 3), -1.0) if bar_w is None else bar_w,
     )  # fmt: skip
     return tri, ab, g, bn, bt, bd
 
@@ -90,7 +90,9 @@ def test_warm_angles_leave_forces_and_stiffness_unchanged():
     assert np.sum(cold[4] == 1) >= 5, "the cluster should hold binder contacts"
     ne = len(cold[0].edge_i)
     for guess in (np.full(ne, 0.3), np.full(ne, 1e9), np.random.default_rng(2).uniform(0, 3, ne)):
-        warm = assemble_dense(x, y, rc, rp, ux, uy, cfg, bar_w=guess.copy())
+        state = np.zeros((ne, 3))
+        state[:, 1] = guess  # the angle; distance and slope 0: the guess is the start
+        warm = assemble_dense(x, y, rc, rp, ux, uy, cfg, bar_w=state)
         # the angle is solved to ~1e-12 relative from any start (kernels.contact): forces and
         # stiffness agree to round-off of that order
         np.testing.assert_allclose(warm[2], cold[2], rtol=0, atol=1e-10 * np.abs(cold[2]).max())

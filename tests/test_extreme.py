@@ -290,7 +290,7 @@ def stiff_lattice(ks: float, kv: float):
     zero = np.zeros(n, np.int64)
     assemble(x, y, np.zeros(n), np.zeros(n), tri.edge_i, tri.edge_j, ne, tri.perm, p.r_core_mm,
              p.r_mm, ks, 0.0, 0.0, 1e-3, kv, np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero,
-             False, True, *no_envelope_table(n), np.full(ne, -1.0))  # fmt: skip
+             False, True, *no_envelope_table(n), np.full((ne, 3), -1.0))  # fmt: skip
     fixed = np.zeros(2 * n, np.bool_)
     fixed[2 * tri.perm[0]] = fixed[2 * tri.perm[0] + 1] = fixed[2 * tri.perm[1] + 1] = True
     constrain(ab, tri.hb, g, fixed)
