@@ -30,7 +30,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
-from scipy import stats
+from scipy.special import stdtrit
 
 from ensemble.tables import SUMMARY_QUANTITIES
 
@@ -79,7 +79,9 @@ class _Welford:
             nan = np.full_like(self.mean, np.nan)
             return self.mean.copy(), nan, nan.copy()
         std = np.sqrt(self.m2 / (n - 1))
-        ci95 = stats.t.ppf(0.975, n - 1) * std / np.sqrt(n)
+        # Student-t 97.5 % quantile (scipy.special.stdtrit = stats.t.ppf without importing
+        # scipy.stats, ~50 MB of resident memory in every worker)
+        ci95 = stdtrit(n - 1, 0.975) * std / np.sqrt(n)
         return self.mean.copy(), std, ci95
 
 
