@@ -401,15 +401,12 @@ def run_steps(
                     # released for tension and caught crossing again): the first solution is the
                     # solution of this problem, already converged. Take it back instead of
                     # re-solving; the released particle keeps its support (released = 2).
-                    for i in range(n):
-                        ux[i] = ux1[i]
-                        uy[i] = uy1[i]
-                    for r in range(2 * n):
-                        g[r] = g1[r]
-                    for e in range(nb):
-                        bar_n[e] = bn1[e]
-                        bar_type[e] = bt1[e]
-                        bar_d[e] = bd1[e]
+                    ux[:] = ux1
+                    uy[:] = uy1
+                    g[:] = g1
+                    bar_n[:nb] = bn1[:nb]
+                    bar_type[:nb] = bt1[:nb]
+                    bar_d[:nb] = bd1[:nb]
                     res = res1
                     fref = fref1
                 else:
@@ -431,17 +428,14 @@ def run_steps(
                         return NO_CONVERGENCE
                     if not have_first:
                         have_first = True
-                        for i in range(n):
-                            ux1[i] = ux[i]
-                            uy1[i] = uy[i]
-                            fx1[i] = fix_x[i]
-                            fy1[i] = fix_y[i]
-                        for r in range(2 * n):
-                            g1[r] = g[r]
-                        for e in range(nb):
-                            bn1[e] = bar_n[e]
-                            bt1[e] = bar_type[e]
-                            bd1[e] = bar_d[e]
+                        ux1[:] = ux
+                        uy1[:] = uy
+                        fx1[:] = fix_x
+                        fy1[:] = fix_y
+                        g1[:] = g
+                        bn1[:nb] = bar_n[:nb]
+                        bt1[:nb] = bar_type[:nb]
+                        bd1[:nb] = bar_d[:nb]
                         res1 = res
                         fref1 = fref
                 changes = verify_supports(
