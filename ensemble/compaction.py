@@ -161,8 +161,6 @@ class _Work:
         self.g = np.zeros(2 * n)
         self.du = np.zeros(2 * n)
         self.fixed = np.zeros(2 * n, np.bool_)
-        self.fixed_f = np.zeros(2 * n, np.bool_)  # supports the factor in ab was made with
-        self.fac = np.zeros(1, np.int64)  # 1: ab holds a usable factor
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
         self.edge_w = np.full((ne, 3), -1.0)
@@ -260,7 +258,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 rec, istate, fstate, work.uxp, work.uyp, work.pstate,
                 work.keep, work.bar_i, work.bar_j, work.bar_n, work.bar_type, work.bar_d,
                 work.ab, work.g, work.du, work.fixed, sup.fix_x, sup.fix_y, sup.px, sup.py,
-                sup.react, sup.vw_x, sup.vw_y, work.fixed_f, work.fac, sup.hold_until,
+                sup.react, sup.vw_x, sup.vw_y, sup.hold_until,
                 pcls, peak_d, peak_lc, work.edge_w,
             )  # fmt: skip
             step = int(istate[S.I_STEP])
@@ -283,7 +281,6 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                     if k > 0 and delaunay_still_valid(x, y, t_old.triangles, t_old.quads, t_old.hull, scale):
                         recent.insert(0, recent.pop(k))
                         tri, work = t_old, w_old
-                        work.fac[0] = 0
                         switches += 1
                         break
                 else:

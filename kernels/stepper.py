@@ -300,7 +300,7 @@ def run_steps(
     # outputs and work arrays
     rec, istate, fstate, uxp, uyp, pstate,
     keep, bar_i, bar_j, bar_n, bar_type, bar_d, ab, g, du, fixed,
-    fix_x, fix_y, px, py, react, vw_x, vw_y, fixed_f, fac, hold_until,
+    fix_x, fix_y, px, py, react, vw_x, vw_y, hold_until,
     pcls, peak_d, peak_lc, edge_w,
 ):
     """Advance the compaction; returns a code (DONE, REBUILD, STOP, SINGULAR, NO_CONVERGENCE,
@@ -320,8 +320,11 @@ def run_steps(
     sfx = np.empty(n, np.int64)
     sfy = np.empty(n, np.int64)
     first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
-    fac[0] = 0  # the factor is kept in abf, local to a call
+    # the factor of the tangent (kernels.solve), kept across iterations and steps of this call:
+    # abf, whether it holds one (fac[0] = 1) and the supports it was made with (fixed_f)
     abf = np.empty_like(ab)
+    fac = np.zeros(1, np.int64)
+    fixed_f = np.zeros(2 * n, np.bool_)
     bar_w = np.empty((edge_i.shape[0], 3))
     # the first solution of a step and its supports (taken back when the verifications return to
     # them)
