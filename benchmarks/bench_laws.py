@@ -129,13 +129,8 @@ def geometry_table():
 
 def main():
     for name, (calls, *args) in CASES.items():
-        _loop(10, *args)  # compile / warm
-        times = []
-        for _ in range(REPEATS):
-            t0 = time.perf_counter()
-            _loop(calls, *args)
-            times.append(time.perf_counter() - t0)
-        print(f"{name:40s} {np.median(times) / calls * 1e9:10.1f} ns/call  ({calls} calls)")
+        ns = _median_ns(calls, *args, loop=_loop)
+        print(f"{name:40s} {ns:10.1f} ns/call  ({calls} calls)")
     geometry_table()
 
 

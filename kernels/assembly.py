@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from kernels.contact import predicted_angle
 from kernels.laws import bar_force_warm, binder_force_warm, core_contact_stiffness
 
 # _frozen_force's angle for a bar it did not evaluate: the bar's state is kept
@@ -112,9 +113,7 @@ def assemble(
         ny = dy / d0
         d = d0 + nx * (ux[j] - ux[i]) + ny * (uy[j] - uy[i])
         # start of the angle solve: first-order prediction from the bar's last evaluation
-        wg = bar_w[e, 1]
-        if wg > 0.0:
-            wg += bar_w[e, 2] * (d - bar_w[e, 0])
+        wg = predicted_angle(d, bar_w[e, 0], bar_w[e, 1], bar_w[e, 2])
         if not frozen:
             N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
                                                kv, peak_d[pcls[i], pcls[j]],

@@ -45,6 +45,7 @@ __all__ = [
     "binder_contact_cached",
     "binder_contact_warm",
     "binder_contact_predicted",
+    "predicted_angle",
     "envelope_peak",
     "binder_contact_length",
     "effective_binder_area",
@@ -786,10 +787,19 @@ def binder_contact_predicted(d_mm, r1_mm, r2_mm, d_peak, lc_peak, d_prev, w_prev
         The solved angle [rad] (-1 where none is solved, as in :func:`binder_contact_warm`) and
         its d-derivative [rad/mm] (0 where none is solved): the next call's ``w_prev, dw_prev``.
     """
-    w_guess = w_prev
-    if w_prev > 0.0:
-        w_guess = w_prev + dw_prev * (d_mm - d_prev)  # NaN or out of bracket: cold (safe)
+    w_guess = predicted_angle(d_mm, d_prev, w_prev, dw_prev)
     return _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
+
+
+@njit(cache=True, inline="always")
+def predicted_angle(d_mm, d_prev, w_prev, dw_prev):
+    """First-order start ``w_prev + dw_prev (d - d_prev)`` of the angle solve; ``w_prev`` if <= 0.
+
+    A NaN or out-of-bracket prediction makes the solve start cold (it is safe either way).
+    """
+    if w_prev > 0.0:
+        return w_prev + dw_prev * (d_mm - d_prev)
+    return w_prev
 
 
 @njit(cache=True)
