@@ -30,49 +30,47 @@ from ensemble.lattice import triangulate
 from ensemble.packing import pack
 from ensemble.realization import make_rng
 from ensemble.runner import realization_seed
-from kernels.assembly import assemble, constrain
-from kernels.contact import envelope_table
+from kernels.assembly import assemble, constrain, materials_record, particles_record
 from kernels.lattice import delaunay_still_valid, filter_bars
+from kernels.records import NO_WALL, new_bars
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
 
 
 def unit_costs(cfg, x, y, rc, rp):
     """Median cost [s] of one validity check, one force+stiffness assembly, one factor and solve."""
     tri = triangulate(x, y)
+    pos = np.column_stack([x, y])
     n = len(x)
     ne = len(tri.edge_i)
     keep = np.zeros(ne, np.int64)
-    nb = filter_bars(x, y, rp, tri.edge_i, tri.edge_j, cfg.compaction.bar_cutoff, keep)
-    bi = tri.edge_i[keep[:nb]].copy()
-    bj = tri.edge_j[keep[:nb]].copy()
+    nb = filter_bars(pos, rp, tri.edge_i, tri.edge_j, cfg.compaction.bar_cutoff, keep)
+    bars = new_bars(nb)
+    bars.i[:nb] = tri.edge_i[keep[:nb]]
+    bars.j[:nb] = tri.edge_j[keep[:nb]]
+    bars.w[:] = -1.0  # warm angles: after the first call, each bar starts from its last
     ab = np.zeros((2 * n, tri.hb + 1))
     g = np.zeros(2 * n)
-    bn, bd = np.zeros(nb), np.zeros(nb)
-    bt = np.zeros(nb, np.int64)
-    zero = np.zeros(n, np.int64)
+    virtual = np.full((n, 2), NO_WALL, np.int64)
     m = cfg.materials
     _, dz, dt = step_schedule(cfg)
-    ux = np.zeros(n)
-    uy0 = -dz * y / y.max()  # a uniform compression increment: realistic bar states
-    uys = (uy0 * (1 - 1e-4), uy0 * (1 + 1e-4))  # two iterates: the bar lengths change between calls
-
-    table = envelope_table(rp)
-    bw = np.full((nb, 3), -1.0)  # warm angles: after the first call, each bar starts from its last
+    particles = particles_record(rc, rp)
+    materials = materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa,
+                                 m.binder_viscosity_MPa_s, m.virtual_stiffness_N_per_mm)
+    us = []
+    for f in (1 - 1e-4, 1 + 1e-4):  # two iterates: the bar lengths change between calls
+        u = np.zeros((n, 2))
+        u[:, 1] = -dz * y / y.max() * f  # a uniform compression increment: realistic bar states
+        us.append(u)
     calls = [0]
 
     def asm():
         calls[0] += 1
-        uy = uys[calls[0] % 2]
-        assemble(
-            x, y, ux, uy, bi, bj, nb, tri.perm, rc, rp, m.core_stiffness_MPa_per_mm,
-            m.binder_E_MPa, m.binder_viscosity_MPa_s, dt, m.virtual_stiffness_N_per_mm,
-            np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero, False, True, *table, bw,
-        )  # fmt: skip
+        assemble(pos, us[calls[0] % 2], bars, nb, tri.perm, tri.hb, particles, materials, dt,
+                 virtual, False, True, ab, g)  # fmt: skip
 
     asm()
     fixed = np.zeros(2 * n, np.bool_)
-    fixed[1::2] = y[np.argsort(tri.perm)] < 0  # none fixed: regularise the diagonal instead
-    ab0 = ab.copy()
+    ab0 = ab.copy()  # none fixed: regularise the diagonal instead
     for r in range(2 * n):
         ab0[r, tri.hb] += 1e-6 * max(ab0[r, tri.hb], 1e-12) + 1e-9
     work = ab0.copy()
@@ -80,7 +78,7 @@ def unit_costs(cfg, x, y, rc, rp):
 
     def fac():
         work[:] = ab0
-        band_cholesky(work, 2 * n, tri.hb, PIVOT_RTOL, first)
+        band_cholesky(work, 2 * n, tri.hb, PIVOT_RTOL, first, 2)
 
     def copy():
         work[:] = ab0
@@ -92,7 +90,7 @@ def unit_costs(cfg, x, y, rc, rp):
         band_solve(work, 2 * n, tri.hb, b, first)
 
     def chk():
-        delaunay_still_valid(x, y, tri.triangles, tri.quads, tri.hull, float(np.mean(rp)))
+        delaunay_still_valid(pos, tri.triangles, tri.quads, tri.hull, float(np.mean(rp)))
 
     def rep(f, number=30):
         return min(timeit.repeat(f, number=number, repeat=7)) / number
@@ -107,7 +105,7 @@ def unit_costs(cfg, x, y, rc, rp):
         "solve": rep(sol),
         "hb": tri.hb,
         "bars": nb,
-        "binder_bars": int(np.sum(bt == 1)),
+        "binder_bars": int(np.sum(bars.law[:nb] == 1)),
     }
 
 

@@ -3,7 +3,7 @@
 Thin Python over the compiled time loop :func:`kernels.stepper.run_steps`: it prepares the arrays,
 rebuilds the Delaunay triangulation when the kernel asks for it, gathers snapshots, shows progress,
 turns the record buffer into the ``steps.parquet`` rows (Eq. 14-16 and Fig. 13 observables), and turns
-a mechanism or a failed solve into a :class:`~ensemble.realization.SimulationError` that names the step
+a mechanism or a failed solve into a :class:`~ensemble.errors.SimulationError` that names the step
 and the compaction degree.
 """
 
@@ -17,14 +17,16 @@ import numpy as np
 import pandas as pd
 
 from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError
+from ensemble.errors import SimulationError
 from ensemble.lattice import Triangulation, triangulate
 from ensemble.particles import Packing
-from ensemble.realization import SimulationError
 from ensemble.tables import BAR_TYPES
+from ensemble.units import G_MM_S2, KG_M3_TO_T_MM3
+from kernels import records as R
 from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
-from kernels.laws import bar_force
+from kernels.laws import bar_force, geometric_types
 
 __all__ = [
     "CompactionResult",
@@ -36,12 +38,10 @@ __all__ = [
     "check_step_size",
 ]
 
-G_MM_S2 = 9810.0
 # recent triangulations kept for reuse when the lattice swaps back (see the REBUILD branch)
 RECENT_TRIANGULATIONS = 6
 # a triangulation taken back within this many steps of its last use predicts from its own history
 PRED_MEMORY = 25
-KG_M3_TO_T_MM3 = 1e-12
 
 # Regularised virtual bars (docs/robustness.md). The banded Cholesky tells a mechanism from a soft
 # degree of freedom by a pivot below PIVOT_RTOL = 1e-13 of its row's diagonal (kernels.solve); a
@@ -50,6 +50,8 @@ KG_M3_TO_T_MM3 = 1e-12
 # the stiffest contact the scene can form: their share of any force is then below 1e-11, seven
 # orders under the Newton tolerance, and a row of a few such contacts keeps a pivot ~100 x the test.
 KV_RTOL = 1e-11
+
+DIM = 2  # stage 2 is planar (kernels.lattice); the kernels take positions as (n, DIM)
 
 
 @dataclass
@@ -132,51 +134,31 @@ def check_step_size(cfg: Config, rp: np.ndarray) -> None:
         )
 
 
-class _Supports:
-    """Support state, kept across triangulation rebuilds."""
-
-    def __init__(self, n: int):
-        self.fix_x = np.zeros(n, np.int64)
-        self.fix_y = np.zeros(n, np.int64)
-        self.px = np.zeros(n)
-        self.py = np.zeros(n)
-        self.react = np.zeros(4)
-        self.vw_x = np.zeros(n, np.int64)
-        self.vw_y = np.zeros(n, np.int64)
-        self.hold_until = np.zeros(n, np.int64)  # step until which a zero-force support is held
-
-
-class _Work:
-    """Work arrays of the kernel, sized by the current triangulation."""
+class _Lattice:
+    """One triangulation with what the kernel keeps per triangulation: its bars, its linear system
+    and the Newton predictor's history of the steps computed with it."""
 
     def __init__(self, n: int, tri: Triangulation):
         ne = max(1, len(tri.edge_i))
-        self.keep = np.zeros(ne, np.int64)
-        self.bar_i = np.zeros(ne, np.int64)
-        self.bar_j = np.zeros(ne, np.int64)
-        self.bar_n = np.zeros(ne)
-        self.bar_type = np.zeros(ne, np.int64)
-        self.bar_d = np.zeros(ne)
-        self.ab = np.zeros((2 * n, tri.hb + 1))
-        self.g = np.zeros(2 * n)
-        self.du = np.zeros(2 * n)
-        self.fixed = np.zeros(2 * n, np.bool_)
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
-        self.edge_w = np.full((ne, 3), -1.0)
+        self.lattice = R.Lattice(
+            tri.triangles, tri.quads, tri.hull, tri.edge_i, tri.edge_j, np.full((ne, 3), -1.0),
+            tri.perm, int(tri.hb), bool(tri.always_rebuild),
+        )  # fmt: skip
+        self.tri = tri
+        self.bars = R.new_bars(len(tri.edge_i))
+        self.work = R.new_work(DIM * n, tri.hb)
         # the Newton predictor's history of free increments computed with this triangulation
-        # (kernels.stepper._predict), its state, and the last step it was updated at
-        self.uxp = np.zeros((S.N_PRED_HISTORY, n))
-        self.uyp = np.zeros((S.N_PRED_HISTORY, n))
-        self.pstate = np.zeros(2, np.int64)
+        # (kernels.stepper._predict), and the last step it was updated at
+        self.predictor = R.new_predictor(S.N_PRED_HISTORY, n, DIM)
         self.last_step = -1
 
-    def take_history(self, other: _Work, step: int) -> None:
+    def take_history(self, other: _Lattice, step: int) -> None:
         """Start from ``other``'s predictor history unless this one's is recent (PRED_MEMORY)."""
         if self.last_step < 0 or step - self.last_step > PRED_MEMORY:
-            self.uxp[:] = other.uxp
-            self.uyp[:] = other.uyp
-            self.pstate[:] = other.pstate
+            for mine, theirs in zip(self.predictor, other.predictor, strict=True):
+                mine[:] = theirs
 
 
 def compact(cfg: Config, packing: Packing, progress: bool = False) -> CompactionResult:
@@ -194,47 +176,75 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     m = cfg.materials
     width = float(packing.width_mm)
     h0 = float(cfg.scene.height_mm)
-    x = np.ascontiguousarray(packing.x_mm, dtype=np.float64).copy()
-    y = np.ascontiguousarray(packing.y_mm, dtype=np.float64).copy()
+    pos = np.column_stack([packing.x_mm, packing.y_mm]).astype(np.float64)  # (n, DIM), C order
     rc = np.ascontiguousarray(packing.r_core_mm, dtype=np.float64)
     rp = np.ascontiguousarray(packing.r_mm, dtype=np.float64)
-    n = len(x)
+    n = len(pos)
     if n == 0:
         raise SimulationError("the packing holds no particle")
     check_step_size(cfg, rp)
     n_steps, dz, dt = step_schedule(cfg)
     kv = virtual_stiffness_used(cfg, rc, rp, dz, dt)
     scale = float(np.mean(rp))
-    fext_y = -particle_weights_N(cfg, rc, rp) if c.self_weight else np.zeros(n)
+    fext = np.zeros((n, DIM))
+    if c.self_weight:
+        fext[:, 1] = -particle_weights_N(cfg, rc, rp)
 
+    # Time runs in ticks of the step dt (kernels.records): the piston moves dz a tick, and a
+    # compaction degree D is reached at D h0 / dz ticks, rounded to a whole step.
     # record schedule: every record_every of compaction degree, plus the first and last step
     degs = np.arange(0.0, c.displacement_mm / h0 + cfg.output.record_every, cfg.output.record_every)
     rec_steps = np.unique(np.clip(np.round(degs * h0 / dz).astype(np.int64), 1, n_steps))
     rec_steps = np.unique(np.concatenate([rec_steps, [1, n_steps]])).astype(np.int64)
     snap_req = sorted(set(cfg.output.snapshots_at))
-    snap_steps = {}
+    snap_ticks: dict[float, list[float]] = {}
     for s in snap_req:
         k = int(round(s * h0 / dz))
         if k <= n_steps:
-            snap_steps.setdefault(k, []).append(s)
-    stop_steps = np.array(sorted(k for k in snap_steps if k >= 1), dtype=np.int64)
-    chunk = 2000
+            snap_ticks.setdefault(float(k), []).append(s)
+    stop_t = np.array(sorted(k for k in snap_ticks if k >= 1), dtype=np.float64)
 
-    rec = np.zeros((len(rec_steps), S.N_REC))
-    istate = np.zeros(S.N_ISTATE, np.int64)
-    fstate = np.zeros(S.N_FSTATE)
-    snapshots: list[pd.DataFrame] = []
     # the binder envelope peak depends on the two total radii only: once per pair of radius classes
     pcls, peak_d, peak_lc = envelope_table(rp)
-    tri = triangulate(x, y)
-    work = _Work(n, tri)
-    sup = _Supports(n)
-    recent = [] if tri.always_rebuild else [(tri, work)]
+    particles = R.Particles(rc, rp, fext, pcls, peak_d, peak_lc)
+    materials = R.Materials(
+        float(m.core_stiffness_MPa_per_mm), float(m.binder_E_MPa),
+        float(m.binder_viscosity_MPa_s), float(kv), float(m.wall_tensile_strength_N),
+    )  # fmt: skip
+    numerics = R.Numerics(
+        cutoff=float(c.bar_cutoff),
+        cutoff_growth=float(c.cutoff_growth),
+        max_retriangulations=int(c.max_retriangulations),
+        tol=float(c.tolerance),
+        max_newton=int(c.max_newton_iterations),
+        max_verify=int(c.max_verification_loops),
+        overlap_rtol=float(c.core_overlap_tolerance),
+        scale=scale,
+        lscale=max(width, h0),
+    )
+    walls = R.box_walls(width, h0, dz)
+    n_walls = len(walls.axis)
+    schedule = R.Schedule(
+        t_end=float(n_steps),
+        record_t=rec_steps.astype(np.float64),
+        stop_t=stop_t,
+        chunk=2000,
+        dt_s=float(dt),
+        dt=1.0,
+    )
+    rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
+    state = R.new_state()
+    failure = R.new_failure()
+    contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
+    snapshots: list[pd.DataFrame] = []
+    tri = triangulate(pos[:, 0], pos[:, 1])
+    lat = _Lattice(n, tri)
+    recent = [] if tri.always_rebuild else [lat]
     switches = 0
-    istate[S.I_REBUILT] = 1
-    if 0 in snap_steps:
-        for s in snap_steps[0]:
-            snapshots.append(_initial_snapshot(cfg, x, y, rc, rp, tri, s))
+    state.rebuilt[0] = 1
+    if 0.0 in snap_ticks:
+        for s in snap_ticks[0.0]:
+            snapshots.append(_initial_snapshot(cfg, pos, rc, rp, tri, s))
 
     def where(k: int) -> str:
         return f"step {k} (compaction degree {k * dz / h0:.4%})"
@@ -247,28 +257,15 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     try:
         while True:
             code = S.run_steps(
-                x, y, rc, rp, width, h0, dz, n_steps,
-                tri.triangles, tri.quads, tri.hull, tri.edge_i, tri.edge_j, tri.perm, tri.hb,
-                scale, tri.always_rebuild,
-                m.core_stiffness_MPa_per_mm, m.binder_E_MPa, m.binder_viscosity_MPa_s, dt,
-                kv, fext_y, m.wall_tensile_strength_N,
-                c.bar_cutoff, c.cutoff_growth, c.max_retriangulations, c.tolerance,
-                c.max_newton_iterations, c.max_verification_loops, c.core_overlap_tolerance,
-                rec_steps, stop_steps, chunk,
-                rec, istate, fstate, work.uxp, work.uyp, work.pstate,
-                work.keep, work.bar_i, work.bar_j, work.bar_n, work.bar_type, work.bar_d,
-                work.ab, work.g, work.du, work.fixed, sup.fix_x, sup.fix_y, sup.px, sup.py,
-                sup.react, sup.vw_x, sup.vw_y, sup.hold_until,
-                pcls, peak_d, peak_lc, work.edge_w,
+                pos, particles, lat.lattice, walls, contacts, materials, numerics, schedule,
+                state, lat.predictor, lat.bars, lat.work, failure, rec,
             )  # fmt: skip
-            step = int(istate[S.I_STEP])
+            step = int(state.step[0])
             if bar is not None:
                 bar.update(step - bar.n)
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-                raise SimulationError(
-                    f"non-finite particle position after {where(step)}"
-                )
-            work.last_step = step
+            if not np.all(np.isfinite(pos)):
+                raise SimulationError(f"non-finite particle position after {where(step)}")
+            lat.last_step = step
             if code == S.REBUILD:
                 # Near-co-circular centres can make the Delaunay triangulation swap back and forth
                 # between a few states as the packing creeps. A recent triangulation that passes
@@ -276,101 +273,53 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 # of calling Qhull again.
                 # Each triangulation keeps the predictor history of the steps computed with it:
                 # a lattice that flips back starts from the increments of its own bars.
-                prev = work
-                for k, (t_old, w_old) in enumerate(recent):
-                    if k > 0 and delaunay_still_valid(x, y, t_old.triangles, t_old.quads, t_old.hull, scale):
+                prev = lat
+                for k, old in enumerate(recent):
+                    t_old = old.tri
+                    if k > 0 and delaunay_still_valid(pos, t_old.triangles, t_old.quads, t_old.hull, scale):
                         recent.insert(0, recent.pop(k))
-                        tri, work = t_old, w_old
+                        lat = old
                         switches += 1
                         break
                 else:
-                    tri = triangulate(x, y)
-                    work = _Work(n, tri)
-                    istate[S.I_REBUILDS] += 1
+                    tri = triangulate(pos[:, 0], pos[:, 1])
+                    lat = _Lattice(n, tri)
+                    state.rebuilds[0] += 1
                     if not tri.always_rebuild:
-                        recent.insert(0, (tri, work))
+                        recent.insert(0, lat)
                         del recent[RECENT_TRIANGULATIONS:]
-                work.take_history(prev, step)
-                istate[S.I_REBUILT] = 1
+                lat.take_history(prev, step)
+                state.rebuilt[0] = 1
                 continue
-            if code == S.SINGULAR:
-                row = int(istate[S.I_FAIL_ROW])
-                inv = np.empty(n, np.int64)
-                inv[tri.perm] = np.arange(n)
-                p = int(inv[row // 2])
-                raise SimulationError(
-                    f"singular stiffness matrix (a mechanism) at {where(step + 1)}: particle {p} "
-                    f"has no {'xy'[row % 2]} "
-                    f"stiffness after {c.max_retriangulations} retriangulations with the bar "
-                    f"cut-off widened to {c.bar_cutoff * c.cutoff_growth**c.max_retriangulations:.3g}"
-                )
-            if code == S.NO_CONVERGENCE:
-                fail = int(istate[S.I_FAIL_ROW])
-                if not np.isfinite(fstate[S.F_LAST_RES]):
-                    raise SimulationError(
-                        f"the Newton correction became non-finite at {where(fail)}: two particle "
-                        f"centres coincide or a bar "
-                        f"law returned NaN"
-                    )
-                res, du = fstate[S.F_LAST_RES], fstate[S.F_LAST_DU]
-                raise SimulationError(
-                    f"Newton-Raphson did not converge in {c.max_newton_iterations} iterations at "
-                    f"{where(fail)}: relative out-of-balance force {res:.3g} "
-                    f"({'>' if res > c.tolerance else '<='} tolerance {c.tolerance:g}), last "
-                    f"relative correction {du:.3g} "
-                    f"({'>' if du > c.tolerance else '<='} tolerance {c.tolerance:g})"
-                )
-            if code == S.TOO_FAR:
-                fail = int(istate[S.I_FAIL_ROW])
-                i = int(work.bar_i[0])
-                raise SimulationError(
-                    f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius "
-                    f"in {where(fail)}: too far for the "
-                    f"incremental lattice; the lattice is too soft to hold it (raise "
-                    f"materials.virtual_stiffness_N_per_mm) or the step too coarse (lower "
-                    f"compaction.dt_s)"
-                )
-            if code == S.COINCIDENT:
-                fail = int(istate[S.I_FAIL_ROW])
-                i, j = int(work.bar_i[0]), int(work.bar_j[0])
-                raise SimulationError(
-                    f"particles {i} and {j} share one centre at step {fail} (compaction degree "
-                    f"{fail * dz / h0:.4%}, x = {x[i]:.6g} mm, y = {y[i]:.6g} mm): their cores "
-                    f"passed through each other, the bar between them has no direction"
-                )
-            if code == S.UNSETTLED:
-                fail = int(istate[S.I_FAIL_ROW])
-                raise SimulationError(
-                    f"the wall verifications did not settle at step {fail} (compaction degree "
-                    f"{fail * dz / h0:.4%}): a particle still crossed a wall after "
-                    f"{c.max_verification_loops} re-solves (compaction.max_verification_loops)"
-                )
-            if code == S.STOP and step in snap_steps:
-                nb = int(istate[S.I_FAIL_ROW])
-                for s in snap_steps[step]:
-                    snapshots.append(_snapshot(x, y, rc, rp, work, nb, s, step * dz / h0))
-                    # a stop step listed once: drop it so a resumed call does not stop again
-                snap_steps.pop(step)
+            if code == S.STOP:
+                t_now = float(state.t[0])
+                if t_now in snap_ticks:
+                    nb = int(state.nbars[0])
+                    degree = t_now * dz / h0
+                    for s in snap_ticks.pop(t_now):  # listed once: a resumed call does not stop again
+                        snapshots.append(_snapshot(pos, rc, rp, lat.bars, nb, s, degree))
+                continue
             if code == S.DONE:
                 break
+            _raise_failure(code, failure, cfg, pos, rp, where)
     finally:
         if bar is not None:
             bar.close()
 
-    _check_inside(x, y, rp, width, h0 - n_steps * dz, scale)
+    _check_inside(pos, rp, width, h0 - n_steps * dz, scale)
     steps = _steps_frame(cfg, packing, rec, dt, h0, width)
     summary = {
         "steps": int(n_steps),
         "final_compaction_degree": float(n_steps * dz / h0),
-        "max_residual": float(fstate[S.F_MAX_RES]),
-        "max_core_overlap_mm": float(fstate[S.F_MAX_OVERLAP]),
-        "retriangulations": int(istate[S.I_RETRI]),
-        "rebuilds": int(istate[S.I_REBUILDS]),
+        "max_residual": float(state.max_residual[0]),
+        "max_core_overlap_mm": float(state.max_overlap[0]),
+        "retriangulations": int(state.retriangulations[0]),
+        "rebuilds": int(state.rebuilds[0]),
         "triangulation_reuses": int(switches),
-        "newton_iterations": int(istate[S.I_NEWTON]),
-        "assemblies": int(istate[S.I_ASSEMBLIES]),
-        "factorisations": int(istate[S.I_FACTORS]),
-        "verification_resolves": int(istate[S.I_VERIFY]),
+        "newton_iterations": int(state.newton[0]),
+        "assemblies": int(state.assemblies[0]),
+        "factorisations": int(state.factorisations[0]),
+        "verification_resolves": int(state.verify[0]),
         "dt_s": float(dt),
         "virtual_stiffness_used_N_per_mm": float(kv),
         "compaction_wall_s": time.perf_counter() - t0,
@@ -379,8 +328,61 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     return CompactionResult(steps=steps, snapshots=snaps, summary=summary)
 
 
-def _check_inside(x, y, rp, width, h, scale) -> None:
-    tol = 1e-6 * scale
+def _raise_failure(code: int, failure: R.Failure, cfg: Config, pos, rp, where) -> None:
+    """Turn a failure code of the kernel into a SimulationError that names its cause."""
+    c = cfg.compaction
+    fail = int(failure.step[0])
+    if code == S.SINGULAR:
+        p, axis = int(failure.particle[0]), int(failure.axis[0])
+        raise SimulationError(
+            f"singular stiffness matrix (a mechanism) at {where(fail)}: particle {p} "
+            f"has no {'xyz'[axis]} "
+            f"stiffness after {c.max_retriangulations} retriangulations with the bar "
+            f"cut-off widened to {c.bar_cutoff * c.cutoff_growth**c.max_retriangulations:.3g}"
+        )
+    if code == S.NO_CONVERGENCE:
+        res, du = float(failure.residual[0]), float(failure.correction[0])
+        if not np.isfinite(res):
+            raise SimulationError(
+                f"the Newton correction became non-finite at {where(fail)}: two particle "
+                f"centres coincide or a bar "
+                f"law returned NaN"
+            )
+        raise SimulationError(
+            f"Newton-Raphson did not converge in {c.max_newton_iterations} iterations at "
+            f"{where(fail)}: relative out-of-balance force {res:.3g} "
+            f"({'>' if res > c.tolerance else '<='} tolerance {c.tolerance:g}), last "
+            f"relative correction {du:.3g} "
+            f"({'>' if du > c.tolerance else '<='} tolerance {c.tolerance:g})"
+        )
+    if code == S.TOO_FAR:
+        i = int(failure.particle[0])
+        raise SimulationError(
+            f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius "
+            f"in {where(fail)}: too far for the "
+            f"incremental lattice; the lattice is too soft to hold it (raise "
+            f"materials.virtual_stiffness_N_per_mm) or the step too coarse (lower "
+            f"compaction.dt_s)"
+        )
+    if code == S.COINCIDENT:
+        i, j = int(failure.particle[0]), int(failure.other[0])
+        raise SimulationError(
+            f"particles {i} and {j} share one centre at {where(fail)} (x = {pos[i, 0]:.6g} mm, "
+            f"y = {pos[i, 1]:.6g} mm): their cores "
+            f"passed through each other, the bar between them has no direction"
+        )
+    if code == S.UNSETTLED:
+        raise SimulationError(
+            f"the wall verifications did not settle at {where(fail)}: a particle still crossed "
+            f"a wall after "
+            f"{c.max_verification_loops} re-solves (compaction.max_verification_loops)"
+        )
+    raise RuntimeError(f"run_steps returned an unknown code {code}")  # pragma: no cover
+
+
+def _check_inside(pos, rp, width, h, scale) -> None:
+    x, y = pos[:, 0], pos[:, 1]
+    tol = S.SUPPORT_RTOL * scale
     out = (x - rp < -tol) | (x + rp > width + tol) | (y - rp < -tol) | (y + rp > h + tol)
     if np.any(out):
         i = int(np.flatnonzero(out)[0])
@@ -399,7 +401,9 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
     a_core = float(np.sum(np.pi * rc**2))
     a_binder = float(np.sum(np.pi * (rp**2 - rc**2)))
     step = rec[:, S.R_STEP].astype(np.int64)
-    h = rec[:, S.R_H]
+    n_walls = len(R.BOX_WALL_NAMES)
+    reaction = {name: rec[:, S.R_WALLS + w] for w, name in enumerate(R.BOX_WALL_NAMES)}
+    h = -rec[:, S.R_WALLS + n_walls + R.PISTON]  # the piston's plane is -y = offset
     nb = rec[:, S.R_NBARS].astype(np.int64)
     n_none = rec[:, S.R_NNONE].astype(np.int64)
     n_binder = rec[:, S.R_NBINDER].astype(np.int64)
@@ -407,7 +411,7 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
     safe = np.maximum(nb, 1)
     compactness = (a_core + a_binder) / (width * h)  # Eq. 15
     density = (a_core * m.core_density_kg_m3 + a_binder * m.binder_density_kg_m3) / (width * h)
-    base, left, right, top = (rec[:, k] for k in (S.R_BASE, S.R_LEFT, S.R_RIGHT, S.R_TOP))
+    base, left, right, top = (reaction[k] for k in ("floor", "left", "right", "piston"))
     pv = top / (width * depth)
     ph = 0.5 * (left + right) / (h * depth)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -416,7 +420,7 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
     return pd.DataFrame(
         {
             "step": step,
-            "time_s": step * dt,
+            "time_s": rec[:, S.R_T] * dt,  # ticks of dt
             "displacement_mm": h0 - h,
             "compaction_degree": (h0 - h) / h0,  # Eq. 14: dh / h0 = 1 - rho0 / rho
             "compactness": compactness,
@@ -445,8 +449,8 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
     )
 
 
-def _particle_rows(x, y, rc, rp, snapshot, degree) -> pd.DataFrame:
-    n = len(x)
+def _particle_rows(pos, rc, rp, snapshot, degree) -> pd.DataFrame:
+    n = len(pos)
     return pd.DataFrame(
         {
             "snapshot": snapshot,
@@ -454,8 +458,8 @@ def _particle_rows(x, y, rc, rp, snapshot, degree) -> pd.DataFrame:
             "kind": "particle",
             "i": np.arange(n, dtype=np.int64),
             "j": np.full(n, -1, np.int64),
-            "x_mm": x.copy(),
-            "y_mm": y.copy(),
+            "x_mm": pos[:, 0].copy(),
+            "y_mm": pos[:, 1].copy(),
             "r_core_mm": rc,
             "r_mm": rp,
             "length_mm": np.nan,
@@ -471,7 +475,7 @@ def _bar_rows(bi, bj, length, rc, rp, law_types, force, snapshot, degree) -> pd.
     names = np.array(BAR_TYPES, dtype=object)
     rcs = rc[bi] + rc[bj]
     rps = rp[bi] + rp[bj]
-    types = np.where((rcs > 0) & (length <= rcs), 2, np.where(length < rps, 1, 0))
+    types = geometric_types(length, rcs, rps, np.empty(len(length), np.int64))
     return pd.DataFrame(
         {
             "snapshot": snapshot,
@@ -491,18 +495,19 @@ def _bar_rows(bi, bj, length, rc, rp, law_types, force, snapshot, degree) -> pd.
     )
 
 
-def _snapshot(x, y, rc, rp, work: _Work, nb: int, snapshot: float, degree: float) -> pd.DataFrame:
-    bars = _bar_rows(
-        work.bar_i[:nb].copy(), work.bar_j[:nb].copy(), work.bar_d[:nb].copy(), rc, rp,
-        work.bar_type[:nb].copy(), work.bar_n[:nb].copy(), snapshot, degree,
+def _snapshot(pos, rc, rp, bars: R.Bars, nb: int, snapshot: float, degree: float) -> pd.DataFrame:
+    rows = _bar_rows(
+        bars.i[:nb].copy(), bars.j[:nb].copy(), bars.length[:nb].copy(), rc, rp,
+        bars.law[:nb].copy(), bars.force[:nb].copy(), snapshot, degree,
     )  # fmt: skip
-    return pd.concat([_particle_rows(x, y, rc, rp, snapshot, degree), bars], ignore_index=True)
+    return pd.concat([_particle_rows(pos, rc, rp, snapshot, degree), rows], ignore_index=True)
 
 
-def _initial_snapshot(cfg: Config, x, y, rc, rp, tri: Triangulation, snapshot: float):
+def _initial_snapshot(cfg: Config, pos, rc, rp, tri: Triangulation, snapshot: float):
     """The lattice before the first step (Fig. 4d): Delaunay bars below the cut-off, typed."""
     m = cfg.materials
     bi, bj = tri.edge_i, tri.edge_j
+    x, y = pos[:, 0], pos[:, 1]
     d = np.hypot(x[bj] - x[bi], y[bj] - y[bi])
     keep = d < cfg.compaction.bar_cutoff * (rp[bi] + rp[bj])
     bi, bj, d = bi[keep], bj[keep], d[keep]
@@ -518,4 +523,4 @@ def _initial_snapshot(cfg: Config, x, y, rc, rp, tri: Triangulation, snapshot: f
         forces[e] = N
         types[e] = t
     bars = _bar_rows(bi, bj, d, rc, rp, types, forces, snapshot, 0.0)
-    return pd.concat([_particle_rows(x, y, rc, rp, snapshot, 0.0), bars], ignore_index=True)
+    return pd.concat([_particle_rows(pos, rc, rp, snapshot, 0.0), bars], ignore_index=True)

@@ -13,13 +13,13 @@ import time
 import numpy as np
 
 from ensemble.config import Config, ConfigError
+from ensemble.errors import SimulationError
 from ensemble.particles import Packing
+from ensemble.units import G_MM_S2, KG_M3_TO_T_MM3
 from kernels import deposition as dep
 
 __all__ = ["pack", "number_probabilities", "sphericity_target", "porosity_of", "grading_of"]
 
-G_MM_S2 = 9810.0  # gravity, mm/s^2 (design.md, Units)
-KG_M3_TO_T_MM3 = 1e-12  # 1 kg/m^3 = 1e-12 t/mm^3
 
 # Step 8: a target counts as met within this absolute porosity (the smallest disk of a typical
 # scene moves the porosity by ~0.002; the issue checks 0.01).
@@ -150,8 +150,6 @@ def pack(cfg: Config, rng: np.random.Generator) -> Packing:
             f"the {budget} disks drawn did not fill the box to the compaction line; raise it",
         )
     if status == dep.STATUS_GRID:  # pragma: no cover - the lid keeps every disk under the grid top
-        from ensemble.realization import SimulationError
-
         raise SimulationError("stage 1: a disk came to rest above the contact grid")
     n_used = len(x)
     cls = cls[:n_used]

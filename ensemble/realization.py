@@ -15,13 +15,10 @@ import numpy as np
 import pandas as pd
 
 from ensemble.config import Config, ConfigError
+from ensemble.errors import SimulationError
 from ensemble.tables import RUNS_COLUMNS
 
 __all__ = ["RealizationResult", "SimulationError", "simulate_realization", "make_rng"]
-
-
-class SimulationError(RuntimeError):
-    """A realization could not be completed for a physical or numerical reason (named in the text)."""
 
 
 @dataclass

@@ -19,7 +19,15 @@ import numpy as np
 from numba import njit
 
 from kernels.contact import predicted_angle
-from kernels.laws import bar_force_warm, binder_force_warm, core_contact_stiffness
+from kernels.laws import (
+    BAR_BINDER,
+    BAR_CORE,
+    BAR_NONE,
+    bar_force_warm,
+    binder_force_warm,
+    core_contact_stiffness,
+    geometric_type,
+)
 
 # _frozen_force's angle for a bar it did not evaluate: the bar's state is kept
 KEEP_STATE = -2.0
@@ -46,95 +54,104 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
     N = kv * (d0 - d)
     kt = kv
     rcs = rc_i + rc_j
-    if typ == 0 and not (rcs > 0.0 and d <= rcs):
-        return N, kt, 0, KEEP_STATE, 0.0
     rps = rp_i + rp_j
-    out = 1
+    geo = geometric_type(d, rcs, rps)
+    if typ == BAR_NONE and geo != BAR_CORE:
+        return N, kt, BAR_NONE, KEEP_STATE, 0.0
+    out = BAR_BINDER
     w = -1.0
     dw = 0.0
-    if rps > rcs and d < rps:
+    if rps > rcs and geo != BAR_NONE:  # d < Rp_i + Rp_j
         nb, kb, w, dw = binder_force_warm(d, d0, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess)
         N += nb
         kt += kb
-    if rcs > 0.0 and (d <= rcs or typ == 2):
+    if geo == BAR_CORE or (rcs > 0.0 and typ == BAR_CORE):
         k = core_contact_stiffness(rc_i, rc_j, ks)
         N += k * (rcs - d)
         kt += k
-        out = 2
+        out = BAR_CORE
     return N, kt, out, w, dw
 
 
 @njit(cache=True)
-def assemble(
-    x0, y0, ux, uy, bar_i, bar_j, nbars, perm, rc, rp,
-    ks, E, eta, dt, kv, fext_y, ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, with_k,
-    pcls, peak_d, peak_lc, bar_w,
-):
-    """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g``.
+def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k, ab, g):
+    """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g`` (Eq. 2-7).
 
+    ``x0`` and ``u`` are ``(n, D)``: the positions at the step start and the step's increments.
     Degrees of freedom are numbered by the band order ``perm``: particle ``i`` owns rows
-    ``2 perm[i]`` (x) and ``2 perm[i] + 1`` (y). ``ab`` is the lower band (``ab[r, hb - k] = K[r, r - k]``, kernels.solve)
-    and must have ``hb + 1`` columns. ``vw_x``/``vw_y`` flag the virtual wall bars. With ``frozen`` the bars keep
-    the contact/virtual state of ``bar_type`` (the types of the previous iteration). ``pcls``,
-    ``peak_d``, ``peak_lc``: each particle's radius class and the envelope peaks of the class pairs
-    (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without
-    ``with_k`` only the forces are assembled (``ab`` is left alone: it holds a factor). Writes each bar's force, type and length into ``bar_n``,
-    ``bar_type`` and ``bar_d``. ``bar_w`` (``(nbars, 3)``): each bar's last evaluation of the
+    ``D perm[i] + a`` for its axes ``a``. ``ab`` is the lower band (``ab[r, hb - k] = K[r, r - k]``,
+    kernels.solve) and must have ``hb + 1`` columns. ``virtual`` (``(n, D)``, kernels.records.Contacts)
+    flags the virtual wall bars. With ``frozen`` the bars keep the contact/virtual state of
+    ``bars.law`` (the laws of the previous iteration). ``particles.pcls``, ``peak_d``, ``peak_lc``: each
+    particle's radius class and the envelope peaks of the class pairs
+    (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without ``with_k``
+    only the forces are assembled (``ab`` is left alone: it holds a factor). ``dt`` [s] is the
+    duration of the step (the dashpot rate of Eq. 8). Writes each bar's force, law and length into
+    ``bars.force``, ``bars.law`` and ``bars.length``. ``bars.w``: each bar's last evaluation of the
     binder redistribution (Fig. 10), the distance, the angle (-1: none) and its d-derivative; the
     angle solve starts from their first-order prediction and overwrites them. The result does not
     depend on them (to the 1e-12 of the angle solve), only the cost of the solve.
     """
-    ndof = 2 * x0.shape[0]
+    n = x0.shape[0]
+    dim = x0.shape[1]
+    ndof = dim * n
+    kv = materials.kv
+    rc = particles.rc
+    rp = particles.rp
+    pcls = particles.pcls
     for r in range(ndof):
         g[r] = 0.0
     if with_k:
         for r in range(ndof):
             for k in range(hb + 1):
                 ab[r, k] = 0.0
-    for i in range(x0.shape[0]):
-        p = 2 * perm[i]
-        g[p + 1] += fext_y[i]
-        # virtual wall bars (kernels.verification.virtual_wall_bars): kv, no stored load
-        if vw_x[i] != 0:
-            g[p] -= kv * ux[i]
-            if with_k:
-                ab[p, hb] += kv
-        if vw_y[i] != 0:
-            g[p + 1] -= kv * uy[i]
-            if with_k:
-                ab[p + 1, hb] += kv
+    for i in range(n):
+        p = dim * perm[i]
+        for a in range(dim):
+            g[p + a] += particles.fext[i, a]
+            # virtual wall bars (kernels.verification.virtual_wall_bars): kv, no stored load
+            if virtual[i, a] >= 0:
+                g[p + a] -= kv * u[i, a]
+                if with_k:
+                    ab[p + a, hb] += kv
+    nv = np.empty(dim)
     for e in range(nbars):
-        i = bar_i[e]
-        j = bar_j[e]
-        dx = x0[j] - x0[i]
-        dy = y0[j] - y0[i]
-        d0 = (dx * dx + dy * dy) ** 0.5
-        nx = dx / d0
-        ny = dy / d0
-        d = d0 + nx * (ux[j] - ux[i]) + ny * (uy[j] - uy[i])
+        i = bars.i[e]
+        j = bars.j[e]
+        s = 0.0
+        for a in range(dim):
+            nv[a] = x0[j, a] - x0[i, a]
+            s += nv[a] * nv[a]
+        d0 = s**0.5
+        d = d0
+        for a in range(dim):
+            nv[a] = nv[a] / d0
+            d += nv[a] * (u[j, a] - u[i, a])
         # start of the angle solve: first-order prediction from the bar's last evaluation
-        wg = predicted_angle(d, bar_w[e, 0], bar_w[e, 1], bar_w[e, 2])
+        bw = bars.w
+        wg = predicted_angle(d, bw[e, 0], bw[e, 1], bw[e, 2])
+        d_peak = particles.peak_d[pcls[i], pcls[j]]
+        lc_peak = particles.peak_lc[pcls[i], pcls[j]]
         if not frozen:
-            N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
-                                               kv, peak_d[pcls[i], pcls[j]],
-                                               peak_lc[pcls[i], pcls[j]], wg)
+            N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks,
+                                               materials.E, materials.eta, dt, kv, d_peak,
+                                               lc_peak, wg)
         else:
-            N, kt, typ, w, dw = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
-                                              kv, bar_type[e], peak_d[pcls[i], pcls[j]],
-                                              peak_lc[pcls[i], pcls[j]], wg)
+            N, kt, typ, w, dw = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks,
+                                              materials.E, materials.eta, dt, kv, bars.law[e],
+                                              d_peak, lc_peak, wg)
         if w != KEEP_STATE:
-            bar_w[e, 0] = d
-            bar_w[e, 1] = w
-            bar_w[e, 2] = dw
-        bar_n[e] = N
-        bar_type[e] = typ
-        bar_d[e] = d
-        pi = 2 * perm[i]
-        pj = 2 * perm[j]
-        g[pi] -= N * nx
-        g[pi + 1] -= N * ny
-        g[pj] += N * nx
-        g[pj + 1] += N * ny
+            bw[e, 0] = d
+            bw[e, 1] = w
+            bw[e, 2] = dw
+        bars.force[e] = N
+        bars.law[e] = typ
+        bars.length[e] = d
+        pi = dim * perm[i]
+        pj = dim * perm[j]
+        for a in range(dim):
+            g[pi + a] -= N * nv[a]
+            g[pj + a] += N * nv[a]
         if not with_k:
             continue
         # A tensile Kelvin-Voigt stress on a widening contact area (a frozen contact opening
@@ -144,23 +161,16 @@ def assemble(
         # (docs/robustness.md).
         if kt < kv:
             kt = kv
-        kxx = kt * nx * nx
-        kxy = kt * nx * ny
-        kyy = kt * ny * ny
-        # diagonal blocks
-        ab[pi, hb] += kxx
-        ab[pi + 1, hb - 1] += kxy
-        ab[pi + 1, hb] += kyy
-        ab[pj, hb] += kxx
-        ab[pj + 1, hb - 1] += kxy
-        ab[pj + 1, hb] += kyy
-        # off-diagonal block -kt n n^T between i and j, stored in the lower triangle
+        # the D x D block kt n n^T: + on both diagonal blocks (lower triangle), - between i and j
         lo = pi if pi > pj else pj
         hi = pj if pi > pj else pi
-        ab[lo, hb - (lo - hi)] -= kxx
-        ab[lo, hb - (lo - hi - 1)] -= kxy
-        ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
-        ab[lo + 1, hb - (lo - hi)] -= kyy
+        for a in range(dim):
+            for b in range(dim):
+                kab = kt * nv[min(a, b)] * nv[max(a, b)]
+                if b <= a:
+                    ab[pi + a, hb - (a - b)] += kab
+                    ab[pj + a, hb - (a - b)] += kab
+                ab[lo + a, hb - (lo + a - hi - b)] -= kab
 
 
 @njit(cache=True)
@@ -175,3 +185,49 @@ def constrain(ab, hb, g, fixed):
                 if r + k < ndof:
                     ab[r + k, hb - k] = 0.0
             ab[r, hb] = 1.0
+
+
+def assemble_lattice(pos, u, edge_i, edge_j, perm, hb, particles, materials, dt, bar_w=None,
+                     virtual=None, frozen=False):  # fmt: skip
+    """Python wrapper of :func:`assemble` over every given edge (tests, benchmarks).
+
+    Returns ``(ab, g, bars)``: the lower band of the tangent, the nodal force sum and the
+    :class:`kernels.records.Bars` with each bar's force, law and length.
+    """
+    from kernels.records import NO_WALL, new_bars
+
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    n, dim = pos.shape
+    ne = len(edge_i)
+    bars = new_bars(ne)
+    bars.i[:ne] = edge_i
+    bars.j[:ne] = edge_j
+    bars.w[:] = -1.0 if bar_w is None else bar_w
+    if virtual is None:
+        virtual = np.full((n, dim), NO_WALL, np.int64)
+    ab = np.zeros((dim * n, hb + 1))
+    g = np.zeros(dim * n)
+    assemble(pos, u, bars, ne, np.asarray(perm, np.int64), int(hb), particles, materials, float(dt),
+             virtual, frozen, True, ab, g)  # fmt: skip
+    return ab, g, bars
+
+
+def particles_record(rc, rp, fext=None, envelope=True):
+    """A :class:`kernels.records.Particles` of the radii (no load unless ``fext`` (n, D) is given)."""
+    from kernels.contact import envelope_table
+    from kernels.records import Particles
+
+    rc = np.ascontiguousarray(rc, dtype=np.float64)
+    rp = np.ascontiguousarray(rp, dtype=np.float64)
+    n = len(rp)
+    table = envelope_table(rp) if envelope else no_envelope_table(n)
+    fext = np.zeros((n, 2)) if fext is None else np.ascontiguousarray(fext, dtype=np.float64)
+    return Particles(rc, rp, fext, *table)
+
+
+def materials_record(ks, E, eta, kv, wall_strength=0.0):
+    """A :class:`kernels.records.Materials` from plain numbers."""
+    from kernels.records import Materials
+
+    return Materials(float(ks), float(E), float(eta), float(kv), float(wall_strength))

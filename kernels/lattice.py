@@ -41,12 +41,12 @@ def incircle(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @njit(cache=True)
-def delaunay_still_valid(x, y, triangles, quads, hull, scale):
+def delaunay_still_valid(pos, triangles, quads, hull, scale):
     """Is the stored triangulation still the Delaunay triangulation of the moved centres?
 
     Parameters
     ----------
-    x, y : float64 arrays
+    pos : float64 array (n, 2)
         Current centres [mm].
     triangles : int64 array (m, 3)
         Counter-clockwise triangles of the last rebuild.
@@ -65,6 +65,8 @@ def delaunay_still_valid(x, y, triangles, quads, hull, scale):
         longer locally Delaunay (beyond a relative tolerance of 1e-10, so that co-circular ties of
         regular packings do not force rebuilds).
     """
+    x = pos[:, 0]
+    y = pos[:, 1]
     tol_o = 1e-10 * scale * scale
     tol_c = 1e-10 * scale * scale * scale * scale
     for t in range(triangles.shape[0]):
@@ -92,19 +94,21 @@ def delaunay_still_valid(x, y, triangles, quads, hull, scale):
 
 
 @njit(cache=True)
-def filter_bars(x, y, rp, edge_i, edge_j, cutoff, keep):
+def filter_bars(pos, rp, edge_i, edge_j, cutoff, keep):
     """Keep the Delaunay edges shorter than ``cutoff * (Rp_i + Rp_j)`` (section 2.2.1: c = 1.5).
 
-    Writes the kept edge indices into ``keep`` and returns how many there are.
+    ``pos`` is ``(n, D)``. Writes the kept edge indices into ``keep`` and returns how many there are.
     """
     n = 0
     for e in range(edge_i.shape[0]):
         i = edge_i[e]
         j = edge_j[e]
-        dx = x[j] - x[i]
-        dy = y[j] - y[i]
+        s = 0.0
+        for a in range(pos.shape[1]):
+            da = pos[j, a] - pos[i, a]
+            s += da * da
         lim = cutoff * (rp[i] + rp[j])
-        if dx * dx + dy * dy < lim * lim:
+        if s < lim * lim:
             keep[n] = e
             n += 1
     return n

@@ -25,6 +25,8 @@ from numba import njit
 from kernels.contact import effective_binder_area, effective_binder_area_warm
 
 __all__ = [
+    "geometric_type",
+    "geometric_types",
     "BAR_NONE",
     "BAR_BINDER",
     "BAR_CORE",
@@ -39,9 +41,29 @@ __all__ = [
     "bar_force_warm",
 ]
 
+# bar types (Fig. 8), also the law a bar follows (a contact in tension follows BAR_NONE)
 BAR_NONE = 0
 BAR_BINDER = 1
 BAR_CORE = 2
+
+
+@njit(cache=True, inline="always")
+def geometric_type(d, rc_sum, rp_sum):
+    """Fig. 8, the one bar-type rule: core if ``d <= Ric_i + Ric_j``, binder if ``d < Rp_i + Rp_j``,
+    else none (a virtual bar). ``rc_sum`` and ``rp_sum`` are the sums of the two radii [mm]."""
+    if rc_sum > 0.0 and d <= rc_sum:
+        return BAR_CORE
+    if d < rp_sum:
+        return BAR_BINDER
+    return BAR_NONE
+
+
+@njit(cache=True)
+def geometric_types(d, rc_sum, rp_sum, out):
+    """:func:`geometric_type` of arrays of bars, into the int64 array ``out``."""
+    for e in range(d.shape[0]):
+        out[e] = geometric_type(d[e], rc_sum[e], rp_sum[e])
+    return out
 
 
 @njit(cache=True)
@@ -205,11 +227,8 @@ def bar_force_warm(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_pea
     nv, kvt = virtual_force(d, d_start, kv)
     rc = rc_i + rc_j
     rs = rp_i + rp_j
-    if rc > 0.0 and d <= rc:
-        bar_type = BAR_CORE
-    elif d < rs:
-        bar_type = BAR_BINDER
-    else:
+    bar_type = geometric_type(d, rc, rs)
+    if bar_type == BAR_NONE:
         return nv, kvt, BAR_NONE, -1.0, 0.0
     nc = 0.0
     kc = 0.0

@@ -29,9 +29,65 @@ PIVOT_RTOL = 1e-13
 _FAST = {"reassoc", "contract", "arcp"}
 
 
-@njit(cache=True, fastmath=_FAST)
-def band_cholesky(ab, n, hb, rtol, first):
+@njit(cache=True)
+def band_cholesky(ab, n, hb, rtol, first, dim=2):
     """Factor the SPD band matrix in place (``ab`` becomes L). Returns -1, or the failing row.
+
+    The lattice layout of ``dim`` degrees of freedom a particle: rows ``dim k .. dim k + dim - 1``
+    belong to particle ``k`` of the band order, and each block of rows is factored from the first
+    non-zero of the block, aligned to a particle ("skyline" or profile). ``dim = 2`` runs the 2 x 2
+    register-blocked kernel :func:`_cholesky_2x2`, any other the plain :func:`_cholesky_blocks`; the
+    two give the same factor (to round-off: the 2 x 2 kernel sums in another order).
+    ``first[r]`` (int64, length ``n``) receives the first column of row ``r``'s profile, for
+    :func:`band_solve`.
+    """
+    if dim == 2:
+        return _cholesky_2x2(ab, n, hb, rtol, first)
+    return _cholesky_blocks(ab, n, hb, rtol, first, dim)
+
+
+@njit(cache=True, fastmath=_FAST)
+def _cholesky_blocks(ab, n, hb, rtol, first, dim):
+    """Profile Cholesky in ``dim x dim`` blocks, one entry at a time (any ``dim``)."""
+    if n % dim != 0 or hb % dim != dim - 1:
+        raise ValueError("band_cholesky: n must be a multiple of dim and hb + 1 of dim")
+    for a in range(0, n, dim):
+        lo = a - hb + dim - 1 if a - hb + dim - 1 > 0 else 0  # the first column of the block's band
+        f = a
+        for r in range(a, a + dim):
+            orow = hb - r
+            for j in range(lo, a):
+                if ab[r, orow + j] != 0.0:
+                    if j - j % dim < f:
+                        f = j - j % dim
+                    break
+        for r in range(a, a + dim):
+            first[r] = f
+        for r in range(a, a + dim):
+            rr = ab[r]
+            orow = hb - r
+            for c in range(f, r):
+                rcol = ab[c]
+                oc = hb - c
+                p0 = f if f > first[c] else first[c]
+                s = 0.0
+                for p in range(p0, c):
+                    s += rr[orow + p] * rcol[oc + p]
+                rr[orow + c] = (rr[orow + c] - s) / rcol[hb]
+            s = 0.0
+            for p in range(f, r):
+                s += rr[orow + p] * rr[orow + p]
+            diag = rr[hb]
+            piv = diag - s
+            if not (piv > rtol * diag) or not (diag > 0.0):
+                return r
+            rr[hb] = math.sqrt(piv)
+    return -1
+
+
+@njit(cache=True, fastmath=_FAST)
+def _cholesky_2x2(ab, n, hb, rtol, first):
+    """:func:`band_cholesky` for two degrees of freedom a particle, in 2 x 2 register blocks.
 
     The lattice layout: ``n`` even (the x and y degrees of freedom of a particle are rows ``2k`` and
     ``2k + 1``) and ``hb`` odd (``2 m + 1`` for particles at most ``m`` apart in the band order).

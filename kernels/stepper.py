@@ -1,13 +1,16 @@
 """The compiled time loop of stage 2 (paper Fig. 3, sections 2.2-2.2.4).
 
-One call advances the compaction step by step until the end, a requested stop (record buffer full,
-snapshot, progress chunk), or an event that needs Python: the triangulation stopped being Delaunay
-(rebuild it), a mechanism that retriangulation could not cure, a Newton solve that did not converge.
-Every step is: check the triangulation, filter the bars (``d < c (Rp_i + Rp_j)``), put supports on
-the particles touching the container and the imposed piston step on those under it, solve
-equilibrium by Newton-Raphson, run the verifications (release tensile supports, support particles
-that crossed a wall, re-solve), on a singular matrix widen the cut-off and retry, then move the
-particles, push apart core overlaps and record the observables.
+One call advances the compaction step by step until the end, a requested stop (snapshot, progress
+chunk), or an event that needs Python: the triangulation stopped being Delaunay (rebuild it), a
+mechanism that retriangulation could not cure, a Newton solve that did not converge. Every step is:
+check the triangulation, filter the bars (``d < c (Rp_i + Rp_j)``), put supports on the particles
+touching the container and the imposed step on those under a moving wall, solve equilibrium by
+Newton-Raphson, run the verifications (release tensile supports, support particles that crossed a
+wall, re-solve), on a singular matrix widen the cut-off and retry, then move the particles, push
+apart core overlaps and record the observables.
+
+Inputs and state are the named records of :mod:`kernels.records`; time is state (``State.t``, in
+ticks of ``Schedule.dt_s``), and a step never passes a scheduled record, stop or the end.
 """
 
 from __future__ import annotations
@@ -17,35 +20,39 @@ from numba import njit
 
 from kernels.assembly import assemble, constrain
 from kernels.lattice import delaunay_still_valid, filter_bars
+from kernels.laws import BAR_NONE, geometric_type
+from kernels.records import NO_WALL
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
 from kernels.verification import (
-    FREE,
     assign_supports,
+    box_bounds,
     push_apart_core_overlaps,
     reactions,
     refresh_supports,
     verify_supports,
     virtual_wall_bars,
+    wall_offset,
 )
 
-# return codes of run_steps
-DONE = 0
-REBUILD = 1
-STOP = 2  # a requested stop step was reached (snapshot or progress)
-SINGULAR = 3
-NO_CONVERGENCE = 4
+# return codes of run_steps (what Python does with each: ensemble.compaction.compact)
+DONE = 0  # the end of the schedule was reached
+REBUILD = 1  # the triangulation is no longer Delaunay: rebuild it and call again
+STOP = 2  # a scheduled stop (snapshot) or the progress chunk was reached: call again to go on
+SINGULAR = 3  # a mechanism the cut-off widenings could not cure (Failure.particle, .axis)
+NO_CONVERGENCE = 4  # Newton did not converge (Failure.residual, .correction)
 UNSETTLED = 5  # the verifications still changed supports after max_verify re-solves
-COINCIDENT = 6  # two bar ends at the same centre: no bar direction (the pair in bar_i/bar_j[0])
-TOO_FAR = 7  # a particle moved more than MAX_MOVE of its radius in one step (it is in bar_i[0])
+COINCIDENT = 6  # two bar ends at one centre: no bar direction (Failure.particle, .other)
+TOO_FAR = 7  # a particle moved more than MAX_MOVE of its radius in one step (Failure.particle)
 
 # The incremental lattice keeps each bar's start direction within a step (section 2.2.2): a particle
 # that slides past its neighbours by a good part of its size in one step is no longer described by
 # it (cores pass through each other, particles land on one spot). Such a step is refused.
 MAX_MOVE = 0.5
 
-# A support released and caught crossing again in the same step is held this many steps, unless its
-# tension exceeds HOLD_SHARE of the reactions (kernels.verification.verify_supports)
-HOLD_STEPS = 25
+# A support released and caught crossing again in the same step is held for HOLD_TICKS (time, in
+# ticks of the configured step), unless its tension exceeds HOLD_SHARE of the reactions
+# (kernels.verification.verify_supports)
+HOLD_TICKS = 25.0
 HOLD_SHARE = 1e-2
 
 # Newton iterations with free bar typing before the types are frozen for the step
@@ -71,117 +78,125 @@ MAX_CHEAP = 1
 ROUNDOFF = 64.0
 EPS = 2.220446049250313e-16
 
-# istate slots
-I_STEP = 0  # last completed step
-I_RETRI = 1  # retriangulations (cut-off widenings) so far
-I_NEWTON = 2  # Newton iterations so far
-I_REBUILT = 3  # 1 when the triangulation was just rebuilt (skip the validity check once)
-I_FAIL_ROW = 4  # failing degree of freedom of a singular matrix / step of a failure
-I_REBUILDS = 5  # full triangulation rebuilds so far
-I_VERIFY = 6  # verification re-solves so far
-I_ASSEMBLIES = 7  # force-and-stiffness assemblies so far
-I_FACTORS = 8  # factorisations so far
-N_ISTATE = 9
+# support and coincidence tolerances, in units of the mean particle radius
+SUPPORT_RTOL = 1e-6  # a rim this close to a wall at the start touches it
+CROSS_RTOL = 1e-9  # a rim past a wall by more than this crossed it; centres closer coincide
 
-# pstate slots (the predictor's state, kept with its history uxp, uyp)
-P_COUNT = 0  # accepted steps in the history
-P_KIND = 1  # the candidate in use (_predict)
+# _newton's status
+CONVERGED = 0
+NEWTON_SINGULAR = 1
+NEWTON_FAILED = 2
 
-# fstate slots
-F_MAX_RES = 0
-F_MAX_OVERLAP = 1
-F_LAST_RES = 2
-F_LAST_DU = 3  # relative correction of a Newton solve that did not converge
-N_FSTATE = 4
-
-# columns of the record buffer
+# columns of the record buffer: scalars, then each wall's normal reaction and its offset
 R_STEP = 0
-R_H = 1
-R_BASE = 2
-R_LEFT = 3
-R_RIGHT = 4
-R_TOP = 5
-R_NBARS = 6
-R_NNONE = 7
-R_NBINDER = 8
-R_NCORE = 9
-R_NEWTON = 10
-R_RES = 11
-R_RETRI = 12
-R_TENSION = 13
-N_REC = 14
+R_T = 1  # time [ticks]
+R_NBARS = 2
+R_NNONE = 3
+R_NBINDER = 4
+R_NCORE = 5
+R_NEWTON = 6
+R_RES = 7
+R_RETRI = 8
+R_TENSION = 9
+R_WALLS = 10  # reaction of wall w in column R_WALLS + w, its offset in R_WALLS + W + w
 
 
-@njit(cache=True, inline="always")
-def geometric_type(d, rc_sum, rp_sum):
-    """Fig. 8: core if ``d <= Ric_i + Ric_j``, binder if below ``Rp_i + Rp_j``, else none."""
-    if rc_sum > 0.0 and d <= rc_sum:
-        return 2
-    if d < rp_sum:
-        return 1
-    return 0
+def record_columns(n_walls: int) -> int:
+    """Width of the record buffer for ``n_walls`` walls."""
+    return R_WALLS + 2 * n_walls
 
 
 # Newton predictor candidates, from the free increments u_n (row 0 of the history), u_(n-1), ...:
 # 0: u_n; 1: 2 u_n - u_(n-1) (smooth creep under the constant piston speed); 2: u_(n-1) and
 # 3: 2 u_(n-1) - u_(n-3) (a lattice that alternates between two states from step to step: bars at
 # the tension cut-off, Delaunay edges flipping back and forth; docs/performance.md). Each step uses
-# the one that foresaw the last step best.
+# the one that foresaw the last step best. Each candidate is a * h[p] - b * h[q] with weights that
+# scale the history by the step sizes (1 and 0, or 2 and 1, for equal steps).
 N_PRED_KINDS = 4
-N_PRED_HISTORY = 4  # rows of the history arrays uxp, uyp
+N_PRED_HISTORY = 4  # rows of Predictor.hist
 PRED_NEEDS = (1, 2, 2, 4)  # steps of history each candidate needs
 
 
+@njit(cache=True)
+def _pred_weights(dts, dt, wts):
+    """The weights ``a, b`` of each candidate for a step of ``dt`` after steps ``dts`` (newest first).
+
+    Velocities ``h[k] / dts[k]``: candidate 0 carries the last one over the new step, candidate 1
+    extrapolates the last two linearly to the middle of the new step, candidates 2 and 3 do the
+    same with the steps one period back.
+    """
+    wts[0, 0] = dt / dts[0]
+    wts[0, 1] = 0.0
+    c = (dts[0] + dt) / (dts[0] + dts[1])
+    wts[1, 0] = dt * (1.0 + c) / dts[0]
+    wts[1, 1] = dt * c / dts[1]
+    wts[2, 0] = dt / dts[1]
+    wts[2, 1] = 0.0
+    wts[3, 0] = 2.0 * dt / dts[1]
+    wts[3, 1] = dt / dts[3]
+
+
 @njit(cache=True, inline="always")
-def _predict(h, i, kind):
-    """Predicted free increment of particle ``i`` by candidate ``kind`` from history ``h``."""
+def _predict(h, wts, i, a, kind):
+    """Predicted free increment of axis ``a`` of particle ``i`` by candidate ``kind``."""
     if kind == 0:
-        return h[0, i]
+        return wts[0, 0] * h[0, i, a]
     if kind == 1:
-        return 2.0 * h[0, i] - h[1, i]
+        return wts[1, 0] * h[0, i, a] - wts[1, 1] * h[1, i, a]
     if kind == 2:
-        return h[1, i]
-    return 2.0 * h[1, i] - h[3, i]
+        return wts[2, 0] * h[1, i, a]
+    return wts[3, 0] * h[1, i, a] - wts[3, 1] * h[3, i, a]
 
 
 @njit(cache=True)
-def _same_supports(fix_x, fix_y, fx, fy):
-    """True when every particle has the supports ``fx``, ``fy`` (their increments follow)."""
-    for i in range(fix_x.shape[0]):
-        if fix_x[i] != fx[i] or fix_y[i] != fy[i]:
-            return False
+def _same_supports(support, saved):
+    """True when every axis of every particle has the supports ``saved`` (their increments follow)."""
+    for i in range(support.shape[0]):
+        for a in range(support.shape[1]):
+            if support[i, a] != saved[i, a]:
+                return False
     return True
 
 
 @njit(cache=True)
-def _newton(
-    x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
-    ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed, du, tol, max_it,
-    vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc, first, bar_w, abf, istate,
-):
-    """Newton-Raphson on the step's increments; returns (status, iterations, residual, fref, du).
+def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, contacts, work, state):
+    """Newton-Raphson on the step's increments ``u`` (n, D); returns (status, iterations or row,
+    residual, fref, relative correction).
 
-    status: 0 converged, 1 singular (failing row in ``iterations``), 2 not converged. Convergence
-    (section 2.2.2): the relative out-of-balance force ``|g_free| / fref`` and the relative
-    correction ``|du| / |u|`` both below ``tol``. ``fref = |reactions| + |loads|``, raised to the
-    round-off floor ``ROUNDOFF eps lscale |diag K| / tol`` when the lattice carries (almost) no load,
-    and the correction test has the floor ``ROUNDOFF eps lscale sqrt(n)``: below them both norms
-    are round-off (``lscale`` is the box size that sets the resolution of the coordinates).
+    status: CONVERGED, NEWTON_SINGULAR (the failing row of the band order in the second value) or
+    NEWTON_FAILED. Convergence (section 2.2.2): the relative out-of-balance force
+    ``|g_free| / fref`` and the relative correction ``|du| / |u|`` both below ``tol``.
+    ``fref = |reactions| + |loads|``, raised to the round-off floor ``ROUNDOFF eps lscale |diag K| /
+    tol`` when the lattice carries (almost) no load, and the correction test has the floor
+    ``ROUNDOFF eps lscale sqrt(n)``: below them both norms are round-off (``lscale`` is the box size
+    that sets the resolution of the coordinates).
 
-    ``ab`` receives the tangent of each iterate; its factor is kept in ``abf`` (``fac[0] = 1``,
-    supports ``fixed_f``) across iterations and steps, for the corrections of MAX_CHEAP.
+    ``work.ab`` receives the tangent of each iterate; its factor is kept in ``work.abf``
+    (``has_factor``, supports ``fixed_f``) across iterations and steps, for the corrections of
+    MAX_CHEAP.
     """
     n = x0.shape[0]
-    ndof = 2 * n
+    dim = x0.shape[1]
+    ndof = dim * n
+    perm = lattice.perm
+    hb = lattice.hb
+    tol = numerics.tol
+    max_it = numerics.max_newton
+    fext = particles.fext
+    ab = work.ab
+    abf = work.abf
+    g = work.g
+    du = work.du
+    fixed = work.fixed
+    fixed_f = work.fixed_f
+    sup = contacts.support
     for i in range(n):
-        p = 2 * perm[i]
-        fixed[p] = fix_x[i] != FREE
-        fixed[p + 1] = fix_y[i] != FREE
-        if fixed[p]:
-            ux[i] = px[i]
-        if fixed[p + 1]:
-            uy[i] = py[i]
-    same = fac[0] == 1  # the factor at hand was made with these supports
+        p = dim * perm[i]
+        for a in range(dim):
+            fixed[p + a] = sup[i, a] != NO_WALL
+            if fixed[p + a]:
+                u[i, a] = contacts.prescribed[i, a]
+    same = work.has_factor[0]  # the factor at hand was made with these supports
     if same:
         for r in range(ndof):
             if fixed[r] != fixed_f[r]:
@@ -193,7 +208,7 @@ def _newton(
     res = np.inf
     fref = 0.0
     ffloor = 0.0
-    dfloor = ROUNDOFF * EPS * lscale * np.sqrt(ndof)
+    dfloor = ROUNDOFF * EPS * numerics.lscale * np.sqrt(ndof)
     lam = 1.0  # share of the last Newton correction applied (backtracking)
     rabs_prev = np.inf
     it = 0  # Newton corrections computed so far (backtracking halvings are not counted)
@@ -203,15 +218,14 @@ def _newton(
         # slope jumps, and Newton can cycle across the kink. After FREEZE_AFTER iterations the
         # types are frozen for the rest of the step; they are reassigned after the step (2.2.3).
         frozen = it >= FREEZE_AFTER
-        assemble(x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv, fext_y,
-                 ab, hb, g, bar_n, bar_type, bar_d, vw_x, vw_y, frozen, True,
-                 pcls, peak_d, peak_lc, bar_w)
-        istate[I_ASSEMBLIES] += 1
+        assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual, frozen,
+                 True, ab, g)
+        state.assemblies[0] += 1
         kd = 0.0
         for r in range(ndof):
             if not fixed[r]:
                 kd += ab[r, hb] * ab[r, hb]
-        ffloor = ROUNDOFF * EPS * lscale * np.sqrt(kd)
+        ffloor = ROUNDOFF * EPS * numerics.lscale * np.sqrt(kd)
         rfree = 0.0
         rfix = 0.0
         for r in range(ndof):
@@ -221,14 +235,15 @@ def _newton(
                 rfree += g[r] * g[r]
         fl = 0.0
         for i in range(n):
-            fl += fext_y[i] * fext_y[i]
+            for a in range(dim):
+                fl += fext[i, a] * fext[i, a]
         fref = np.sqrt(rfix) + np.sqrt(fl)
         if fref * tol < ffloor:
             fref = ffloor / tol
         rfree = np.sqrt(rfree)
         res = rfree / fref if fref > 0.0 else (0.0 if rfree == 0.0 else np.inf)
         if it > 0 and res <= tol and dnorm <= max(tol * unorm, dfloor):
-            return 0, it, res, fref, 0.0
+            return CONVERGED, it, res, fref, 0.0
         if it >= max_it:
             break
         if it > 0 and rfree > BACKTRACK_GROWTH * rabs_prev and lam > MIN_STEP_SHARE:
@@ -237,11 +252,10 @@ def _newton(
             # take half of it and look again, without a new factorisation.
             half = 0.5 * lam
             for i in range(n):
-                p = 2 * perm[i]
-                if not fixed[p]:
-                    ux[i] -= half * du[p]
-                if not fixed[p + 1]:
-                    uy[i] -= half * du[p + 1]
+                p = dim * perm[i]
+                for a in range(dim):
+                    if not fixed[p + a]:
+                        u[i, a] -= half * du[p + a]
             lam = half
             dnorm *= 0.5
             continue
@@ -255,298 +269,311 @@ def _newton(
             for r in range(ndof):
                 for k in range(hb + 1):
                     abf[r, k] = ab[r, k]
-            bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, first)
-            istate[I_FACTORS] += 1
+            bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
+            state.factorisations[0] += 1
             if bad >= 0:
-                fac[0] = 0
-                return 1, bad, res, fref, 0.0
-            fac[0] = 1
+                work.has_factor[0] = False
+                return NEWTON_SINGULAR, bad, res, fref, 0.0
+            work.has_factor[0] = True
             same = True
             for r in range(ndof):
                 fixed_f[r] = fixed[r]
         for r in range(ndof):
             du[r] = 0.0 if fixed[r] else g[r]
-        band_solve(abf, ndof, hb, du, first)
+        band_solve(abf, ndof, hb, du, work.first)
         dn = 0.0
         un = 0.0
         for i in range(n):
-            p = 2 * perm[i]
-            if not fixed[p]:
-                ux[i] += du[p]
-                dn += du[p] * du[p]
-            if not fixed[p + 1]:
-                uy[i] += du[p + 1]
-                dn += du[p + 1] * du[p + 1]
-            un += ux[i] * ux[i] + uy[i] * uy[i]
+            p = dim * perm[i]
+            for a in range(dim):
+                if not fixed[p + a]:
+                    u[i, a] += du[p + a]
+                    dn += du[p + a] * du[p + a]
+            s = 0.0
+            for a in range(dim):
+                s += u[i, a] * u[i, a]
+            un += s
         dnorm = np.sqrt(dn)
         unorm = np.sqrt(un)
         if not np.isfinite(dnorm):
-            fac[0] = 0
-            return 2, it + 1, np.inf, fref, np.inf
-    return 2, max_it, res, fref, dnorm / max(unorm, dfloor)
+            work.has_factor[0] = False
+            return NEWTON_FAILED, it + 1, np.inf, fref, np.inf
+    return NEWTON_FAILED, max_it, res, fref, dnorm / max(unorm, dfloor)
+
+
+@njit(cache=True)
+def _count_bars(bars, nb, particles, out):
+    """Bars by geometric type (Fig. 8) and the contacts in tension, into ``out`` (none, binder,
+    core, tension).
+
+    Fig. 8 classifies a bar by its length; a contact in tension acts as a virtual bar (section
+    3.3) but is still counted as the contact its length makes it.
+    """
+    rc = particles.rc
+    rp = particles.rp
+    for k in range(4):
+        out[k] = 0
+    for e in range(nb):
+        i = bars.i[e]
+        j = bars.j[e]
+        t = geometric_type(bars.length[e], rc[i] + rc[j], rp[i] + rp[j])
+        out[t] += 1
+        if t != BAR_NONE and bars.law[e] == BAR_NONE:
+            out[3] += 1
 
 
 @njit(cache=True)
 def run_steps(
-    # geometry and state (x, y updated in place)
-    x, y, rc, rp, width, h0, step_dz, n_steps,
-    # triangulation of the last rebuild
-    triangles, quads, hull, edge_i, edge_j, perm, hb, scale, always_rebuild,
-    # materials and numerics
-    ks, E, eta, dt, kv, fext_y, strength,
-    cutoff0, growth, max_retri, tol, max_it, max_verify, overlap_rtol,
-    # stop schedule: record steps (sorted), stop steps (sorted), progress chunk
-    record_steps, stop_steps, chunk,
-    # outputs and work arrays
-    rec, istate, fstate, uxp, uyp, pstate,
-    keep, bar_i, bar_j, bar_n, bar_type, bar_d, ab, g, du, fixed,
-    fix_x, fix_y, px, py, react, vw_x, vw_y, hold_until,
-    pcls, peak_d, peak_lc, edge_w,
-):
-    """Advance the compaction; returns a code (DONE, REBUILD, STOP, SINGULAR, NO_CONVERGENCE,
-    UNSETTLED).
+    pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
+    bars, work, failure, rec,
+):  # fmt: skip
+    """Advance the compaction; returns one of the codes DONE, REBUILD, STOP, SINGULAR,
+    NO_CONVERGENCE, UNSETTLED, COINCIDENT, TOO_FAR.
 
-    ``istate[I_STEP]`` is the last completed step; a call resumes after it. ``rec`` receives one
-    row per step listed in ``record_steps`` (at the row of its index). The bars of the last step
-    are left in ``bar_i``, ``bar_j``, ``bar_n``, ``bar_type``, ``bar_d`` (their count is returned in
-    ``istate[I_FAIL_ROW]`` on STOP and DONE) for snapshots.
+    ``pos`` (n, D) is updated in place. ``state.t`` [ticks] is the time of the last completed step;
+    a call resumes after it. ``rec`` receives one row per time in ``schedule.record_t`` (at the row
+    of its index). The bars of the last step are left in ``bars`` (``state.nbars`` of them) for
+    snapshots. A failure fills ``failure``.
     """
-    n = x.shape[0]
-    x0 = np.empty(n)
-    y0 = np.empty(n)
-    ux = np.empty(n)
-    uy = np.empty(n)
-    released = np.zeros(n, np.int64)
-    sfx = np.empty(n, np.int64)
-    sfy = np.empty(n, np.int64)
-    first = np.zeros(2 * n, np.int64)  # profile of the factor (kernels.solve)
-    # the factor of the tangent (kernels.solve), kept across iterations and steps of this call:
-    # abf, whether it holds one (fac[0] = 1) and the supports it was made with (fixed_f)
-    abf = np.empty_like(ab)
-    fac = np.zeros(1, np.int64)
-    fixed_f = np.zeros(2 * n, np.bool_)
-    bar_w = np.empty((edge_i.shape[0], 3))
+    n = pos.shape[0]
+    dim = pos.shape[1]
+    rc = particles.rc
+    rp = particles.rp
+    sup = contacts.support
+    x0 = np.empty((n, dim))
+    u = np.empty((n, dim))
+    saved_sup = np.empty((n, dim), np.int64)
+    lo = np.empty(dim)
+    hi = np.empty(dim)
+    counts = np.zeros(4, np.int64)
+    edge_w = lattice.edge_w
+    # the factor of the tangent is kept across iterations and steps of this call (kernels.records.Work)
+    work.has_factor[0] = False
+    work.fixed_f[:] = False
     # the first solution of a step and its supports (taken back when the verifications return to
     # them)
-    ux1 = np.empty(n)
-    uy1 = np.empty(n)
-    fx1 = np.empty(n, np.int64)
-    fy1 = np.empty(n, np.int64)
-    g1 = np.empty(2 * n)
-    bn1 = np.empty(edge_i.shape[0])
-    bt1 = np.empty(edge_i.shape[0], np.int64)
-    bd1 = np.empty(edge_i.shape[0])
+    u1 = np.empty((n, dim))
+    sup1 = np.empty((n, dim), np.int64)
+    g1 = np.empty(dim * n)
+    ne = lattice.edge_i.shape[0]
+    bn1 = np.empty(ne)
+    bt1 = np.empty(ne, np.int64)
+    bd1 = np.empty(ne)
     res1 = 0.0
     fref1 = 0.0
     perr = np.zeros(N_PRED_KINDS)
-    stol = 1e-6 * scale
-    ctol = 1e-9 * scale
-    lscale = max(width, h0)
-    nrec = record_steps.shape[0]
-    nstop = stop_steps.shape[0]
-    # position in the schedules
-    rk = np.searchsorted(record_steps, istate[I_STEP] + 1)
-    sk = np.searchsorted(stop_steps, istate[I_STEP] + 1)
+    wts = np.zeros((N_PRED_KINDS, 2))
+    hist = predictor.hist
+    stol = SUPPORT_RTOL * numerics.scale
+    ctol = CROSS_RTOL * numerics.scale
+    n_walls = walls.axis.shape[0]
+    nrec = schedule.record_t.shape[0]
+    nstop = schedule.stop_t.shape[0]
+    # position in the schedules: the first time after the last completed step
+    rk = np.searchsorted(schedule.record_t, state.t[0], side="right")
+    sk = np.searchsorted(schedule.stop_t, state.t[0], side="right")
     steps_this_call = 0
     nb = 0
-    while istate[I_STEP] < n_steps:
-        step = istate[I_STEP] + 1
-        if always_rebuild and istate[I_REBUILT] == 0:
+    while state.t[0] < schedule.t_end:
+        step = state.step[0] + 1
+        t_old = state.t[0]
+        # the step never passes the end, a record or a stop
+        dt = schedule.dt
+        t_next = schedule.t_end
+        if rk < nrec and schedule.record_t[rk] < t_next:
+            t_next = schedule.record_t[rk]
+        if sk < nstop and schedule.stop_t[sk] < t_next:
+            t_next = schedule.stop_t[sk]
+        if t_old + dt > t_next:
+            dt = t_next - t_old
+        t_new = t_old + dt
+        dt_s = dt * schedule.dt_s
+        if lattice.always_rebuild and state.rebuilt[0] == 0:
             return REBUILD
-        if istate[I_REBUILT] == 0:
-            if not delaunay_still_valid(x, y, triangles, quads, hull, scale):
+        if state.rebuilt[0] == 0:
+            if not delaunay_still_valid(pos, lattice.triangles, lattice.quads, lattice.hull,
+                                        numerics.scale):
                 return REBUILD
-        istate[I_REBUILT] = 0
-        h_old = h0 - step_dz * (step - 1)
-        h_new = h0 - step_dz * step
+        state.rebuilt[0] = 0
         for i in range(n):
-            x0[i] = x[i]
-            y0[i] = y[i]
+            for a in range(dim):
+                x0[i, a] = pos[i, a]
         if step == 1:
-            assign_supports(x0, y0, rp, width, h_old, h_new, stol, fix_x, fix_y, px, py)
-        for i in range(n):
-            sfx[i] = fix_x[i]
-            sfy[i] = fix_y[i]
-        cutoff = cutoff0
+            assign_supports(x0, rp, walls, t_old, t_new, stol, contacts)
+        saved_sup[:] = sup
+        cutoff = numerics.cutoff
         retries = 0
         it_step = 0
         res = 0.0
         fref = 0.0
+        _pred_weights(predictor.dts, dt, wts)
         while True:
-            nb = filter_bars(x0, y0, rp, edge_i, edge_j, cutoff, keep)
+            nb = filter_bars(x0, rp, lattice.edge_i, lattice.edge_j, cutoff, bars.keep)
             for e in range(nb):
-                bar_i[e] = edge_i[keep[e]]
-                bar_j[e] = edge_j[keep[e]]
+                bars.i[e] = lattice.edge_i[bars.keep[e]]
+                bars.j[e] = lattice.edge_j[bars.keep[e]]
                 for c in range(3):
-                    bar_w[e, c] = edge_w[keep[e], c]
-                if abs(x0[bar_i[e]] - x0[bar_j[e]]) + abs(y0[bar_i[e]] - y0[bar_j[e]]) <= ctol:
-                    bar_i[0] = bar_i[e]
-                    bar_j[0] = bar_j[e]
-                    istate[I_FAIL_ROW] = step
+                    bars.w[e, c] = edge_w[bars.keep[e], c]
+                bi = bars.i[e]
+                bj = bars.j[e]
+                sep = 0.0
+                for a in range(dim):
+                    sep += abs(x0[bi, a] - x0[bj, a])
+                if sep <= ctol:
+                    failure.particle[0] = bi
+                    failure.other[0] = bj
+                    failure.step[0] = step
                     return COINCIDENT
-            for i in range(n):
-                fix_x[i] = sfx[i]
-                fix_y[i] = sfy[i]
-            refresh_supports(x0, y0, rp, width, h_new, fix_x, fix_y, px, py)
-            status = 0
+            sup[:] = saved_sup
+            refresh_supports(x0, rp, walls, t_new, contacts)
+            status = CONVERGED
             changes = 0
             # predictor (docs/model.md): the candidate of _predict that foresaw the last step best
-            kind = pstate[P_KIND]
+            kind = predictor.kind[0]
             for i in range(n):
-                ux[i] = _predict(uxp, i, kind)
-                uy[i] = _predict(uyp, i, kind)
-                released[i] = 0
+                for a in range(dim):
+                    u[i, a] = _predict(hist, wts, i, a, kind)
+                contacts.released[i] = 0
             have_first = False
-            for vl in range(max_verify + 1):
-                virtual_wall_bars(x0, y0, rp, width, h_old, cutoff, fix_x, fix_y, vw_x, vw_y)
-                if have_first and _same_supports(fix_x, fix_y, fx1, fy1):
+            its = 0
+            for vl in range(numerics.max_verify + 1):
+                virtual_wall_bars(x0, rp, walls, t_old, cutoff, contacts)
+                if have_first and _same_supports(sup, sup1):
                     # The verifications put back the supports of the first solve (a support
                     # released for tension and caught crossing again): the first solution is the
                     # solution of this problem, already converged. Take it back instead of
                     # re-solving; the released particle keeps its support (released = 2).
-                    ux[:] = ux1
-                    uy[:] = uy1
-                    g[:] = g1
-                    bar_n[:nb] = bn1[:nb]
-                    bar_type[:nb] = bt1[:nb]
-                    bar_d[:nb] = bd1[:nb]
+                    u[:] = u1
+                    work.g[:] = g1
+                    bars.force[:nb] = bn1[:nb]
+                    bars.law[:nb] = bt1[:nb]
+                    bars.length[:nb] = bd1[:nb]
                     res = res1
                     fref = fref1
                 else:
                     # a re-solve after a support change starts from the last solution
                     status, its, res, fref, drel = _newton(
-                        x0, y0, ux, uy, bar_i, bar_j, nb, perm, rc, rp, ks, E, eta, dt, kv,
-                        fext_y, ab, hb, g, bar_n, bar_type, bar_d, fix_x, fix_y, px, py, fixed,
-                        du, tol, max_it, vw_x, vw_y, fixed_f, fac, lscale, pcls, peak_d, peak_lc,
-                        first, bar_w, abf, istate,
+                        x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, contacts,
+                        work, state,
                     )
-                    if status == 1:
+                    if status == NEWTON_SINGULAR:
                         break
                     it_step += its
-                    if status == 2:
-                        istate[I_NEWTON] += it_step
-                        istate[I_FAIL_ROW] = step
-                        fstate[F_LAST_RES] = res
-                        fstate[F_LAST_DU] = drel
+                    if status == NEWTON_FAILED:
+                        state.newton[0] += it_step
+                        failure.step[0] = step
+                        failure.residual[0] = res
+                        failure.correction[0] = drel
                         return NO_CONVERGENCE
                     if not have_first:
                         have_first = True
-                        ux1[:] = ux
-                        uy1[:] = uy
-                        fx1[:] = fix_x
-                        fy1[:] = fix_y
-                        g1[:] = g
-                        bn1[:nb] = bar_n[:nb]
-                        bt1[:nb] = bar_type[:nb]
-                        bd1[:nb] = bar_d[:nb]
+                        u1[:] = u
+                        sup1[:] = sup
+                        g1[:] = work.g
+                        bn1[:nb] = bars.force[:nb]
+                        bt1[:nb] = bars.law[:nb]
+                        bd1[:nb] = bars.length[:nb]
                         res1 = res
                         fref1 = fref
                 changes = verify_supports(
-                    x0, y0, ux, uy, rp, width, h_new, g, perm, strength, tol * fref, ctol,
-                    vl < max_verify, fix_x, fix_y, px, py, released, step, hold_until,
-                    HOLD_STEPS, HOLD_SHARE * fref,
+                    x0, u, rp, walls, t_new, work.g, lattice.perm, materials.wall_strength,
+                    numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, HOLD_TICKS,
+                    HOLD_SHARE * fref,
                 )
                 if changes == 0:
                     break
-                istate[I_VERIFY] += 1
-            if status != 1:
+                state.verify[0] += 1
+            if status != NEWTON_SINGULAR:
                 if changes != 0:
                     # the last re-solve still left a particle through a wall: never accept it
-                    istate[I_NEWTON] += it_step
-                    istate[I_FAIL_ROW] = step
+                    state.newton[0] += it_step
+                    failure.step[0] = step
                     return UNSETTLED
                 break
             # section 2.2.3: a singular matrix (mechanism) -> retriangulate with a larger cut-off
-            fac[0] = 0
+            work.has_factor[0] = False
             retries += 1
-            istate[I_RETRI] += 1
-            if retries > max_retri:
-                istate[I_FAIL_ROW] = its  # failing degree of freedom
-                istate[I_NEWTON] += it_step
+            state.retriangulations[0] += 1
+            if retries > numerics.max_retriangulations:
+                row = its  # the failing row of the band order
+                for i in range(n):
+                    if lattice.perm[i] == row // dim:
+                        failure.particle[0] = i
+                failure.axis[0] = row % dim
+                failure.step[0] = step
+                state.newton[0] += it_step
                 return SINGULAR
-            cutoff *= growth
+            cutoff *= numerics.cutoff_growth
         # accept the step
-        istate[I_NEWTON] += it_step
+        state.newton[0] += it_step
         for e in range(nb):
             for c in range(3):  # the start of each bar's angle solve in the next step
-                edge_w[keep[e], c] = bar_w[e, c]
+                edge_w[bars.keep[e], c] = bars.w[e, c]
         for i in range(n):
-            if ux[i] * ux[i] + uy[i] * uy[i] > (MAX_MOVE * rp[i]) ** 2:
-                bar_i[0] = i
-                istate[I_FAIL_ROW] = step
+            s = 0.0
+            for a in range(dim):
+                s += u[i, a] * u[i, a]
+            if s > (MAX_MOVE * rp[i]) ** 2:
+                failure.particle[0] = i
+                failure.step[0] = step
                 return TOO_FAR
         # score the predictor candidates on this step's free increments, then add it to the history
         for k in range(N_PRED_KINDS):
             perr[k] = 0.0
         for i in range(n):
-            ax = ux[i] if fix_x[i] == FREE else 0.0
-            ay = uy[i] if fix_y[i] == FREE else 0.0
             for k in range(N_PRED_KINDS):
-                ex = ax - _predict(uxp, i, k)
-                ey = ay - _predict(uyp, i, k)
-                perr[k] += ex * ex + ey * ey
+                s = 0.0
+                for a in range(dim):
+                    free = u[i, a] if sup[i, a] == NO_WALL else 0.0
+                    ea = free - _predict(hist, wts, i, a, k)
+                    s += ea * ea
+                perr[k] += s
         best = 0
         for k in range(1, N_PRED_KINDS):
-            if pstate[P_COUNT] >= PRED_NEEDS[k] and perr[k] < perr[best]:
+            if predictor.count[0] >= PRED_NEEDS[k] and perr[k] < perr[best]:
                 best = k
-        pstate[P_KIND] = best
+        predictor.kind[0] = best
         for i in range(n):
-            x[i] = x0[i] + ux[i]
-            y[i] = y0[i] + uy[i]
-            for k in range(uxp.shape[0] - 1, 0, -1):
-                uxp[k, i] = uxp[k - 1, i]
-                uyp[k, i] = uyp[k - 1, i]
-            uxp[0, i] = ux[i] if fix_x[i] == FREE else 0.0
-            uyp[0, i] = uy[i] if fix_y[i] == FREE else 0.0
-        pstate[P_COUNT] += 1
-        if res > fstate[F_MAX_RES]:
-            fstate[F_MAX_RES] = res
-        fstate[F_LAST_RES] = res
-        worst = push_apart_core_overlaps(
-            x, y, rc, rp, width, h_new, bar_i, bar_j, nb, overlap_rtol
-        )
-        if worst > fstate[F_MAX_OVERLAP]:
-            fstate[F_MAX_OVERLAP] = worst
-        istate[I_STEP] = step
+            for a in range(dim):
+                pos[i, a] = x0[i, a] + u[i, a]
+                for k in range(hist.shape[0] - 1, 0, -1):
+                    hist[k, i, a] = hist[k - 1, i, a]
+                hist[0, i, a] = u[i, a] if sup[i, a] == NO_WALL else 0.0
+        for k in range(hist.shape[0] - 1, 0, -1):
+            predictor.dts[k] = predictor.dts[k - 1]
+        predictor.dts[0] = dt
+        predictor.count[0] += 1
+        if res > state.max_residual[0]:
+            state.max_residual[0] = res
+        state.last_residual[0] = res
+        box_bounds(walls, t_new, lo, hi)
+        worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
+                                         numerics.overlap_rtol)
+        if worst > state.max_overlap[0]:
+            state.max_overlap[0] = worst
+        state.t[0] = t_new
+        state.step[0] = step
+        state.nbars[0] = nb
         steps_this_call += 1
-        if rk < nrec and record_steps[rk] == step:
-            reactions(g, perm, fix_x, fix_y, vw_x, vw_y, ux, uy, kv, react)
+        if rk < nrec and schedule.record_t[rk] <= t_new:
+            reactions(work.g, lattice.perm, contacts, u, materials.kv, walls)
+            _count_bars(bars, nb, particles, counts)
             rec[rk, R_STEP] = step
-            rec[rk, R_H] = h_new
-            rec[rk, R_BASE] = react[0]
-            rec[rk, R_LEFT] = react[1]
-            rec[rk, R_RIGHT] = react[2]
-            rec[rk, R_TOP] = react[3]
+            rec[rk, R_T] = t_new
             rec[rk, R_NBARS] = nb
-            # Fig. 8 classifies a bar by its length; a contact in tension acts as a virtual bar
-            # (section 3.3) but is still counted as the contact its length makes it
-            c0 = 0
-            c1 = 0
-            c2 = 0
-            ct = 0
-            for e in range(nb):
-                t = geometric_type(bar_d[e], rc[bar_i[e]] + rc[bar_j[e]], rp[bar_i[e]] + rp[bar_j[e]])
-                if t == 0:
-                    c0 += 1
-                elif t == 1:
-                    c1 += 1
-                else:
-                    c2 += 1
-                if t != 0 and bar_type[e] == 0:
-                    ct += 1
-            rec[rk, R_NNONE] = c0
-            rec[rk, R_NBINDER] = c1
-            rec[rk, R_NCORE] = c2
+            rec[rk, R_NNONE] = counts[0]
+            rec[rk, R_NBINDER] = counts[1]
+            rec[rk, R_NCORE] = counts[2]
+            rec[rk, R_TENSION] = counts[3]
             rec[rk, R_NEWTON] = it_step
             rec[rk, R_RES] = res
             rec[rk, R_RETRI] = retries
-            rec[rk, R_TENSION] = ct
+            for w in range(n_walls):
+                rec[rk, R_WALLS + w] = contacts.reaction[w]
+                rec[rk, R_WALLS + n_walls + w] = wall_offset(walls, w, t_new)
             rk += 1
-        if sk < nstop and stop_steps[sk] == step:
-            istate[I_FAIL_ROW] = nb
+        if sk < nstop and schedule.stop_t[sk] <= t_new:
             return STOP
-        if chunk > 0 and steps_this_call >= chunk:
-            istate[I_FAIL_ROW] = nb
+        if schedule.chunk > 0 and steps_this_call >= schedule.chunk:
             return STOP
-    istate[I_FAIL_ROW] = nb
     return DONE

@@ -14,8 +14,7 @@ from ensemble.config import Config, apply_overrides
 from ensemble.lattice import triangulate
 from ensemble.particles import Packing
 from ensemble.realization import SimulationError
-from kernels.assembly import assemble, constrain
-from kernels.contact import envelope_table
+from kernels.assembly import assemble_lattice, constrain, materials_record, particles_record
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve, band_to_dense
 from tests import naive
 
@@ -54,21 +53,16 @@ def column(n: int, r: float, rc: float, gap: float, width: float) -> Packing:
 
 def assemble_dense(x, y, rc, rp, ux, uy, cfg, dt=1e-3, bar_w=None):
     tri = triangulate(x, y)
-    n = len(x)
-    ne = len(tri.edge_i)
-    ab = np.zeros((2 * n, tri.hb + 1))
-    g = np.zeros(2 * n)
-    bn, bd = np.zeros(ne), np.zeros(ne)
-    bt = np.zeros(ne, np.int64)
-    zero = np.zeros(n, np.int64)
     m = cfg.materials
-    assemble(
-        x, y, ux, uy, tri.edge_i, tri.edge_j, ne, tri.perm, rc, rp,
-        m.core_stiffness_MPa_per_mm, m.binder_E_MPa, m.binder_viscosity_MPa_s, dt,
-        m.virtual_stiffness_N_per_mm, np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero, False, True, *envelope_table(rp),
-        np.full((ne, 3), -1.0) if bar_w is None else bar_w,
+    ab, g, bars = assemble_lattice(
+        np.column_stack([x, y]), np.column_stack([ux, uy]), tri.edge_i, tri.edge_j, tri.perm,
+        tri.hb, particles_record(rc, rp),
+        materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa, m.binder_viscosity_MPa_s,
+                         m.virtual_stiffness_N_per_mm),
+        dt, bar_w=bar_w,
     )  # fmt: skip
-    return tri, ab, g, bn, bt, bd
+    ne = len(tri.edge_i)
+    return tri, ab, g, bars.force[:ne], bars.law[:ne], bars.length[:ne]
 
 
 def random_cluster(seed: int, n: int = 12):
@@ -284,7 +278,7 @@ def test_final_degree_on_target_and_fractions_sum_to_one():
 
 def test_predictor_candidates_are_exact_on_their_own_sequences():
     """Each predictor candidate (kernels.stepper._predict) reproduces the sequence it is made for."""
-    from kernels.stepper import N_PRED_HISTORY, _predict
+    from kernels.stepper import N_PRED_HISTORY, N_PRED_KINDS, _pred_weights, _predict
 
     n = 3
     base = np.array([1.0, -2.0, 0.5])
@@ -295,29 +289,69 @@ def test_predictor_candidates_are_exact_on_their_own_sequences():
     alternating = np.array([base + step * (-1.0) ** r for r in range(N_PRED_HISTORY)])
     alt_next = base - step  # the state two steps back
     drifting = np.array([alternating[r] + 0.01 * (N_PRED_HISTORY - 1 - r) for r in range(N_PRED_HISTORY)])
+    wts = np.zeros((N_PRED_KINDS, 2))
+    _pred_weights(np.ones(N_PRED_HISTORY), 1.0, wts)  # equal steps
+    # equal steps give the weights 1 and 2, -1 exactly: the predictions of fixed steps are exact
+    np.testing.assert_array_equal(wts, [[1.0, 0.0], [2.0, 1.0], [1.0, 0.0], [2.0, 1.0]])
+
+    def h(rows):  # the kernel's history layout (H, n, D), the sequence on axis 1
+        out = np.zeros((N_PRED_HISTORY, n, 2))
+        out[:, :, 1] = rows
+        return out
+
     for i in range(n):
-        assert _predict(linear, i, 1) == pytest.approx(nxt[i], abs=1e-14)
-        assert _predict(alternating, i, 2) == pytest.approx(alt_next[i], abs=1e-14)
+        assert _predict(h(linear), wts, i, 1, 1) == pytest.approx(nxt[i], abs=1e-14)
+        assert _predict(h(alternating), wts, i, 1, 2) == pytest.approx(alt_next[i], abs=1e-14)
         # period-2 with a linear drift: 2 u_(n-1) - u_(n-3) carries the drift over two steps
-        assert _predict(drifting, i, 3) == pytest.approx(alt_next[i] + 0.01 * N_PRED_HISTORY, abs=1e-14)
-        assert _predict(linear, i, 0) == linear[0, i]
+        assert _predict(h(drifting), wts, i, 1, 3) == pytest.approx(alt_next[i] + 0.01 * N_PRED_HISTORY, abs=1e-14)
+        assert _predict(h(linear), wts, i, 1, 0) == linear[0, i]
+        assert _predict(h(linear), wts, i, 0, 1) == 0.0
+
+
+def test_predictor_scales_with_unequal_steps():
+    """With steps of different sizes, candidate 0 is exact for a constant velocity and candidate 1
+    for a velocity linear in time (the increment of a step is the velocity at its middle times its
+    size)."""
+    from kernels.stepper import N_PRED_HISTORY, N_PRED_KINDS, _pred_weights, _predict
+
+    dts = np.array([0.5, 0.25, 1.0, 0.125])  # newest first [ticks]
+    # end time of each history step, the oldest starting at 0
+    ends = np.array([sum(dts[::-1][: N_PRED_HISTORY - r]) for r in range(N_PRED_HISTORY)])
+    mids = ends - dts / 2
+    dt = 0.75
+    mid_next = ends[0] + dt / 2
+
+    def v(t):
+        return 0.3 - 0.8 * t
+
+    wts = np.zeros((N_PRED_KINDS, 2))
+    _pred_weights(dts, dt, wts)
+    hist = np.zeros((N_PRED_HISTORY, 1, 2))
+    hist[:, 0, 0] = 0.7 * dts  # constant velocity 0.7
+    hist[:, 0, 1] = v(mids) * dts
+    # round-off of a few operations on O(1) numbers
+    assert _predict(hist, wts, 0, 0, 0) == pytest.approx(0.7 * dt, abs=1e-14)
+    assert _predict(hist, wts, 0, 1, 1) == pytest.approx(v(mid_next) * dt, abs=1e-14)
 
 
 def test_triangulation_keeps_its_predictor_history_only_while_recent():
     """A triangulation taken back soon predicts from its own steps; an old one from the current."""
-    from ensemble.compaction import PRED_MEMORY, _Work
+    from ensemble.compaction import PRED_MEMORY, _Lattice
 
     x, y, _, _ = random_cluster(2)
     tri = triangulate(x, y)
-    a, b = _Work(len(x), tri), _Work(len(x), tri)
-    a.uxp[:] = 1.0
-    a.pstate[:] = (7, 1)
-    b.uxp[:] = 2.0
+    a, b = _Lattice(len(x), tri), _Lattice(len(x), tri)
+    a.predictor.hist[:] = 1.0
+    a.predictor.count[:] = 7
+    a.predictor.kind[:] = 1
+    a.predictor.dts[:] = 0.5
+    b.predictor.hist[:] = 2.0
     b.last_step = 100
     b.take_history(a, 100 + PRED_MEMORY)  # recent: keeps its own
-    assert np.all(b.uxp == 2.0)
+    assert np.all(b.predictor.hist == 2.0)
     b.take_history(a, 101 + PRED_MEMORY)  # too old: takes the current one's
-    assert np.all(b.uxp == 1.0) and list(b.pstate) == [7, 1]
-    fresh = _Work(len(x), tri)
+    assert np.all(b.predictor.hist == 1.0) and b.predictor.count[0] == 7 and b.predictor.kind[0] == 1
+    assert np.all(b.predictor.dts == 0.5)
+    fresh = _Lattice(len(x), tri)
     fresh.take_history(a, 5)  # a new triangulation starts from the current history
-    assert np.all(fresh.uxp == 1.0)
+    assert np.all(fresh.predictor.hist == 1.0)

@@ -29,7 +29,7 @@ from ensemble.config import Config, apply_overrides
 from ensemble.lattice import triangulate
 from ensemble.particles import Packing
 from ensemble.realization import SimulationError
-from kernels.assembly import assemble, constrain, no_envelope_table
+from kernels.assembly import assemble_lattice, constrain, materials_record, particles_record
 from kernels.solve import PIVOT_RTOL, band_cholesky
 
 SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
@@ -283,14 +283,11 @@ def stiff_lattice(ks: float, kv: float):
     y = p.y_mm * 0.999
     n = len(x)
     tri = triangulate(x, y)
-    ne = len(tri.edge_i)
-    ab = np.zeros((2 * n, tri.hb + 1))
-    g = np.zeros(2 * n)
-    bn, bd, bt = np.zeros(ne), np.zeros(ne), np.zeros(ne, np.int64)
-    zero = np.zeros(n, np.int64)
-    assemble(x, y, np.zeros(n), np.zeros(n), tri.edge_i, tri.edge_j, ne, tri.perm, p.r_core_mm,
-             p.r_mm, ks, 0.0, 0.0, 1e-3, kv, np.zeros(n), ab, tri.hb, g, bn, bt, bd, zero, zero,
-             False, True, *no_envelope_table(n), np.full((ne, 3), -1.0))  # fmt: skip
+    ab, g, _ = assemble_lattice(
+        np.column_stack([x, y]), np.zeros((n, 2)), tri.edge_i, tri.edge_j, tri.perm, tri.hb,
+        particles_record(p.r_core_mm, p.r_mm, envelope=False),
+        materials_record(ks, 0.0, 0.0, kv), 1e-3,
+    )  # fmt: skip
     fixed = np.zeros(2 * n, np.bool_)
     fixed[2 * tri.perm[0]] = fixed[2 * tri.perm[0] + 1] = fixed[2 * tri.perm[1] + 1] = True
     constrain(ab, tri.hb, g, fixed)

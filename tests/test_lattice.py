@@ -20,7 +20,7 @@ def test_validity_check_equals_rebuild_under_random_motion():
     for _ in range(300):
         pts = pts + rng.normal(scale=0.004, size=pts.shape)
         x, y = pts[:, 0].copy(), pts[:, 1].copy()
-        if delaunay_still_valid(x, y, tri.triangles, tri.quads, tri.hull, 1.0):
+        if delaunay_still_valid(np.column_stack([x, y]), tri.triangles, tri.quads, tri.hull, 1.0):
             stored = {(int(a), int(b)) for a, b in zip(tri.edge_i, tri.edge_j, strict=True)}
             assert stored == _edge_set(Delaunay(pts).simplices)
             checked += 1
@@ -34,10 +34,10 @@ def test_invalid_after_a_flip_is_detected():
     x = np.array([0.0, 2.0, 1.0, 1.0])
     y = np.array([0.0, 0.0, 1.5, -0.3])
     tri = triangulate(x, y)
-    assert delaunay_still_valid(x, y, tri.triangles, tri.quads, tri.hull, 1.0)
+    assert delaunay_still_valid(np.column_stack([x, y]), tri.triangles, tri.quads, tri.hull, 1.0)
     y2 = y.copy()
     y2[2] = 0.4  # now (0,0),(2,0),(1,0.4) circle contains (1,-0.3)? flip needed
-    valid = delaunay_still_valid(x, y2, tri.triangles, tri.quads, tri.hull, 1.0)
+    valid = delaunay_still_valid(np.column_stack([x, y2]), tri.triangles, tri.quads, tri.hull, 1.0)
     fresh = _edge_set(Delaunay(np.column_stack([x, y2])).simplices)
     stored = {(int(a), int(b)) for a, b in zip(tri.edge_i, tri.edge_j, strict=True)}
     assert valid == (fresh == stored)
@@ -48,7 +48,7 @@ def test_regular_lattice_and_collinear_and_tiny_inputs():
     gx, gy = np.meshgrid(np.arange(6.0), np.arange(5.0))
     tri = triangulate(gx.ravel(), gy.ravel())
     assert len(tri.triangles) == 2 * 5 * 4
-    assert delaunay_still_valid(gx.ravel(), gy.ravel(), tri.triangles, tri.quads, tri.hull, 1.0)
+    assert delaunay_still_valid(np.column_stack([gx.ravel(), gy.ravel()]), tri.triangles, tri.quads, tri.hull, 1.0)
     # a row: the chain of neighbours
     tri = triangulate(np.array([0.0, 3.0, 1.0, 2.0]), np.zeros(4))
     assert tri.always_rebuild
@@ -68,8 +68,8 @@ def test_filter_bars_cutoff():
     ej = np.array([1, 2, 2])
     keep = np.zeros(3, np.int64)
     # d = 2, 3, 5 against 1.5 * 2 = 3: only the first is strictly below
-    assert filter_bars(x, y, rp, ei, ej, 1.5, keep) == 1 and keep[0] == 0
-    assert filter_bars(x, y, rp, ei, ej, 2.0, keep) == 2
+    assert filter_bars(np.column_stack([x, y]), rp, ei, ej, 1.5, keep) == 1 and keep[0] == 0
+    assert filter_bars(np.column_stack([x, y]), rp, ei, ej, 2.0, keep) == 2
 
 
 def test_every_centre_is_a_vertex_on_a_floor_row():

@@ -43,8 +43,9 @@ def write_parquet_atomic(df, path: Path) -> None:
 @set_option
 def command(config: Path, seed: int | None, out: Path, overrides: tuple[str, ...]) -> None:
     """Pack the particles of CONFIG by random fall (stage 1) and write the particles table."""
+    from ensemble.errors import SimulationError
     from ensemble.packing import pack
-    from ensemble.realization import SimulationError, make_rng
+    from ensemble.realization import make_rng
 
     cfg = load(config, overrides)
     seed = cfg.ensemble.seed if seed is None else seed

@@ -1,0 +1,274 @@
+"""Named records of the stage-2 kernels: what the compiled time loop reads, keeps and reports.
+
+Each record is a ``NamedTuple`` of NumPy arrays and numbers, which Numba compiles as a struct: a
+field read costs what a positional argument costs, and a kernel signature names its concerns
+(``run_steps(pos, particles, lattice, walls, contacts, ...)``) instead of listing 60 arrays in an
+order that two swapped floats break silently. Fields that a kernel updates are arrays (scalars of a
+tuple are immutable): a one-element array for a scalar of state.
+
+The layout is dimension-generic: positions are ``(n, D)`` arrays, particle ``i`` owns the degrees of
+freedom ``D perm[i] + a`` (``a`` the axis), and the container is a table of walls. Stage 2 runs with
+``D = 2``; the planar geometry (Delaunay checks, bar filter) lives in :mod:`kernels.lattice`.
+
+Time is state: the clock counts **ticks**, one tick being the configured step ``compaction.dt_s``
+(``Schedule.dt_s`` seconds). A fixed-step run advances one tick a step, so its times are exact integers
+and the piston position ``offset + rate t`` is the same product as the step count times the piston
+step; a step cut in halves would land on exact binary fractions of a tick.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+# no wall: a free degree of freedom (Contacts.support, Contacts.virtual)
+NO_WALL = -1
+
+# wall laws (Walls.law); the tangential laws of the container are the wall-laws issue
+SMOOTH = 0  # a roller: the wall holds the normal degree of freedom only
+
+# the walls of the 2D box, in table order (Walls rows, reaction columns of the record buffer)
+LEFT = 0
+RIGHT = 1
+FLOOR = 2
+PISTON = 3
+BOX_WALL_NAMES = ("left", "right", "floor", "piston")
+
+
+class Particles(NamedTuple):
+    """The disks and what their bar laws need per particle (fixed over stage 2)."""
+
+    rc: np.ndarray  # (n,) core radius Ric [mm]
+    rp: np.ndarray  # (n,) total radius Rp = Ric + t [mm]
+    fext: np.ndarray  # (n, D) external load (self-weight) [N]
+    pcls: np.ndarray  # (n,) int64 radius class (kernels.contact.envelope_table)
+    peak_d: np.ndarray  # (c, c) binder envelope peak distance of each class pair [mm]
+    peak_lc: np.ndarray  # (c, c) contact length there [mm]
+
+
+class Materials(NamedTuple):
+    """The bar laws' constants (section 3)."""
+
+    ks: float  # core surficial stiffness [MPa/mm] (Eq. 9-10)
+    E: float  # Kelvin-Voigt spring [MPa] (Eq. 12)
+    eta: float  # Kelvin-Voigt dashpot [MPa s]; 0 skips it
+    kv: float  # virtual bar stiffness used [N/mm] (section 3.3, regularised)
+    wall_strength: float  # tensile strength of a wall support [N] (section 2.2.3)
+
+
+class Numerics(NamedTuple):
+    """Solver settings and the length scales of the tolerances."""
+
+    cutoff: float  # bar cut-off c of d < c (Rp_i + Rp_j) (section 2.2.1)
+    cutoff_growth: float  # factor on c at each retriangulation of a singular step (2.2.3)
+    max_retriangulations: int
+    tol: float  # Newton: relative out-of-balance force and correction (2.2.2)
+    max_newton: int
+    max_verify: int  # verification re-solves of a step (2.2.3)
+    overlap_rtol: float  # core overlap share before a push-apart (Fig. 7c)
+    scale: float  # mean particle radius [mm]: support and predicate tolerances
+    lscale: float  # box size [mm]: the round-off floor of the convergence tests
+
+
+class Walls(NamedTuple):
+    """The container as a table of planes ``sign x[axis] = offset + rate t`` (inside: larger).
+
+    A wall's inward normal is ``sign`` times the unit vector of ``axis``; a particle touches it
+    when its rim reaches the plane. ``rate`` [mm per tick] moves the plane (the piston).
+    """
+
+    axis: np.ndarray  # (W,) int64
+    sign: np.ndarray  # (W,) float64, +1 or -1
+    offset: np.ndarray  # (W,) float64 [mm] at t = 0
+    rate: np.ndarray  # (W,) float64 [mm per tick]
+    law: np.ndarray  # (W,) int64 (SMOOTH)
+
+
+class Lattice(NamedTuple):
+    """One Delaunay triangulation (kernels.lattice) and the band ordering of its stiffness."""
+
+    triangles: np.ndarray  # (m, 3) int64, counter-clockwise
+    quads: np.ndarray  # (q, 4) int64: each interior edge and its two opposite vertices
+    hull: np.ndarray  # (h,) int64
+    edge_i: np.ndarray  # (e,) int64
+    edge_j: np.ndarray  # (e,) int64
+    edge_w: np.ndarray  # (e, 3) each edge's last binder angle solve (distance, angle, slope)
+    perm: np.ndarray  # (n,) particle -> position in the band order
+    hb: int  # half-bandwidth in degrees of freedom
+    always_rebuild: bool  # degenerate input: no triangulation to check, rebuild every step
+
+
+class Contacts(NamedTuple):
+    """Particle-wall contacts: the state of the boundary conditions (section 2.2.2-2.2.3).
+
+    A supported degree of freedom follows its wall's normal law: its increment is prescribed so that
+    the rim sits on the wall. Contacts persist from step to step; the verifications add and release
+    them.
+    """
+
+    support: np.ndarray  # (n, D) int64: the wall holding axis a of particle i, or NO_WALL
+    prescribed: np.ndarray  # (n, D) float64: the step's increment of a supported axis [mm]
+    virtual: np.ndarray  # (n, D) int64: the wall of a virtual wall bar on axis a, or NO_WALL
+    hold_until: np.ndarray  # (n,) float64: time [ticks] until which a caught support is held
+    released: np.ndarray  # (n,) int64: releases of particle i within the current step
+    reaction: np.ndarray  # (W,) float64: each wall's normal reaction at the last record [N]
+
+
+class Bars(NamedTuple):
+    """The bars of the current step (the kept edges of the lattice), sized by its edge count."""
+
+    keep: np.ndarray  # (e,) int64: lattice edge of bar b
+    i: np.ndarray  # (e,) int64
+    j: np.ndarray  # (e,) int64
+    force: np.ndarray  # (e,) axial force N, compressive positive [N]
+    law: np.ndarray  # (e,) int64: the law the bar follows (BAR_* of kernels.laws)
+    length: np.ndarray  # (e,) [mm]
+    w: np.ndarray  # (e, 3) binder angle solve state (kernels.assembly.assemble)
+
+
+class Work(NamedTuple):
+    """The linear system of the Newton solve, sized by the lattice's band."""
+
+    ab: np.ndarray  # (ndof, hb + 1) lower band of the tangent (kernels.solve)
+    abf: np.ndarray  # (ndof, hb + 1) its factor, kept across iterations and steps
+    first: np.ndarray  # (ndof,) int64 profile of the factor
+    g: np.ndarray  # (ndof,) nodal force sum
+    du: np.ndarray  # (ndof,) Newton correction
+    fixed: np.ndarray  # (ndof,) bool: prescribed degrees of freedom
+    fixed_f: np.ndarray  # (ndof,) bool: the ones the factor was made with
+    has_factor: np.ndarray  # (1,) bool: abf holds a factor
+
+
+class Predictor(NamedTuple):
+    """The Newton predictor's history of free increments computed with one triangulation."""
+
+    hist: np.ndarray  # (H, n, D): the free increments of the last H steps, newest first [mm]
+    dts: np.ndarray  # (H,): their step sizes [ticks]
+    count: np.ndarray  # (1,) int64: accepted steps in the history
+    kind: np.ndarray  # (1,) int64: the candidate in use (kernels.stepper._predict)
+
+
+class Schedule(NamedTuple):
+    """When the loop ends, records and stops, in ticks."""
+
+    t_end: float
+    record_t: np.ndarray  # (r,) sorted
+    stop_t: np.ndarray  # (s,) sorted: stops for snapshots
+    chunk: int  # steps per call before control returns to Python (progress), 0 = none
+    dt_s: float  # seconds per tick
+    dt: float  # the step [ticks]
+
+
+class State(NamedTuple):
+    """The loop's state and counters (one-element arrays)."""
+
+    t: np.ndarray  # time [ticks] at the end of the last completed step
+    step: np.ndarray  # completed steps
+    rebuilt: np.ndarray  # 1: the triangulation was just rebuilt (skip its check once)
+    nbars: np.ndarray  # bars of the last step
+    retriangulations: np.ndarray  # cut-off widenings so far
+    newton: np.ndarray  # Newton corrections so far
+    rebuilds: np.ndarray  # full triangulation rebuilds so far
+    verify: np.ndarray  # verification re-solves so far
+    assemblies: np.ndarray  # force-and-stiffness assemblies so far
+    factorisations: np.ndarray  # factorisations so far
+    max_residual: np.ndarray  # largest relative out-of-balance force of an accepted step
+    max_overlap: np.ndarray  # largest core overlap seen [mm]
+    last_residual: np.ndarray  # of the last accepted step
+
+
+class Failure(NamedTuple):
+    """Why the loop stopped early: one field per meaning (-1 / NaN where it does not apply)."""
+
+    step: np.ndarray  # the step that failed
+    particle: np.ndarray  # the particle concerned (TOO_FAR, SINGULAR, COINCIDENT)
+    other: np.ndarray  # the second particle (COINCIDENT)
+    axis: np.ndarray  # the axis without stiffness (SINGULAR)
+    residual: np.ndarray  # relative out-of-balance force (NO_CONVERGENCE)
+    correction: np.ndarray  # relative correction (NO_CONVERGENCE)
+
+
+def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float) -> Walls:
+    """The 2D box: side walls at 0 and ``width``, the floor at 0, the piston at ``height``.
+
+    The piston moves down by ``piston_rate_mm`` each tick.
+    """
+    return Walls(
+        axis=np.array([0, 0, 1, 1], np.int64),
+        sign=np.array([1.0, -1.0, 1.0, -1.0]),
+        offset=np.array([0.0, -float(width_mm), 0.0, -float(height_mm)]),
+        rate=np.array([0.0, 0.0, 0.0, float(piston_rate_mm)]),
+        law=np.full(4, SMOOTH, np.int64),
+    )
+
+
+def new_contacts(n: int, dim: int, n_walls: int) -> Contacts:
+    return Contacts(
+        support=np.full((n, dim), NO_WALL, np.int64),
+        prescribed=np.zeros((n, dim)),
+        virtual=np.full((n, dim), NO_WALL, np.int64),
+        hold_until=np.zeros(n),
+        released=np.zeros(n, np.int64),
+        reaction=np.zeros(n_walls),
+    )
+
+
+def new_bars(n_edges: int) -> Bars:
+    ne = max(1, n_edges)
+    return Bars(
+        keep=np.zeros(ne, np.int64),
+        i=np.zeros(ne, np.int64),
+        j=np.zeros(ne, np.int64),
+        force=np.zeros(ne),
+        law=np.zeros(ne, np.int64),
+        length=np.zeros(ne),
+        w=np.empty((ne, 3)),
+    )
+
+
+def new_work(ndof: int, hb: int) -> Work:
+    return Work(
+        ab=np.zeros((ndof, hb + 1)),
+        abf=np.empty((ndof, hb + 1)),
+        first=np.zeros(ndof, np.int64),
+        g=np.zeros(ndof),
+        du=np.zeros(ndof),
+        fixed=np.zeros(ndof, np.bool_),
+        fixed_f=np.zeros(ndof, np.bool_),
+        has_factor=np.zeros(1, np.bool_),
+    )
+
+
+def new_predictor(history: int, n: int, dim: int) -> Predictor:
+    return Predictor(
+        hist=np.zeros((history, n, dim)),
+        dts=np.ones(history),
+        count=np.zeros(1, np.int64),
+        kind=np.zeros(1, np.int64),
+    )
+
+
+def new_state() -> State:
+    def i1():
+        return np.zeros(1, np.int64)
+
+    def f1():
+        return np.zeros(1)
+
+    return State(
+        t=f1(), step=i1(), rebuilt=i1(), nbars=i1(), retriangulations=i1(), newton=i1(),
+        rebuilds=i1(), verify=i1(), assemblies=i1(), factorisations=i1(), max_residual=f1(),
+        max_overlap=f1(), last_residual=f1(),
+    )  # fmt: skip
+
+
+def new_failure() -> Failure:
+    return Failure(
+        step=np.full(1, -1, np.int64),
+        particle=np.full(1, -1, np.int64),
+        other=np.full(1, -1, np.int64),
+        axis=np.full(1, -1, np.int64),
+        residual=np.full(1, np.nan),
+        correction=np.full(1, np.nan),
+    )
