@@ -1,6 +1,6 @@
 """Typed scene configuration: TOML in, frozen dataclasses out, every bad value named.
 
-The schema is the contract of ``design.md`` (section "Config schema"). Every key that carries a unit
+The schema is the contract users rely on (README, Scenes; docs/README-ensemble.md). Every key that carries a unit
 has it as a suffix. Loading never raises anything but :class:`ConfigError`, whose message names the
 dotted key and the offending value, so that the command line can print one line and exit with 2.
 """
@@ -17,7 +17,11 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 import tomli_w
-import tomllib
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as a package
+    import tomli as tomllib
 
 __all__ = [
     "Config",

@@ -1,7 +1,7 @@
 """Delaunay triangulation of the particle centres and the band ordering of the lattice (Fig. 4).
 
 Called at the start of stage 2 and whenever :func:`kernels.lattice.delaunay_still_valid` says the
-previous triangulation has stopped being Delaunay. Degenerate input must work (design.md): Qhull's
+previous triangulation has stopped being Delaunay. Degenerate input must work (docs/robustness.md): Qhull's
 default options for 2D (``Qbb Qc Qz Q12``) triangulate co-circular centres of regular packings, and
 where they leave a centre out as "coplanar" the input is joggled (``QJ``) so every centre is in; fewer
 than three centres, or all of them on a line, have no triangulation, and then every pair (up to

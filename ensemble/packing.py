@@ -1,4 +1,4 @@
-"""Stage 1, the random-fall packing (paper section 2.1; design.md Stage 1, steps 1-9).
+"""Stage 1, the random-fall packing (paper section 2.1; docs/model.md, Stage 1).
 
 Python draws every random number from the realization's generator; the geometry runs in the Numba
 kernels of :mod:`kernels.deposition`. The rules and the choices made where the paper is silent or

@@ -1,4 +1,4 @@
-"""The packing handed from stage 1 to stage 2: disk centres and radii in a box (design.md)."""
+"""The packing handed from stage 1 to stage 2: disk centres and radii in a box (docs/model.md, Stage 1)."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ class Packing:
         return len(self.x_mm)
 
     def to_frame(self) -> pd.DataFrame:
-        """The particles table of design.md: ``particle, x_mm, y_mm, r_core_mm, r_mm``."""
+        """The particles table (``ensemble pack``): ``particle, x_mm, y_mm, r_core_mm, r_mm``."""
         return pd.DataFrame(
             {
                 "particle": np.arange(len(self.x_mm), dtype=np.int64),

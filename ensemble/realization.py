@@ -1,6 +1,6 @@
 """One realization: stage 1 (random fall) then stage 2 (compaction), never raising for physics.
 
-This is the single-run function that the Monte Carlo runner maps over its pool (style.md: the parallel
+This is the single-run function that the Monte Carlo runner maps over its pool (the parallel
 path reuses the single-run function). A realization that fails (no convergence, a mechanism that
 retriangulation cannot cure, an unreachable porosity) comes back with ``status = "failed"`` and the
 reason in ``error``; only programming errors propagate.

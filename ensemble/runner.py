@@ -1,6 +1,6 @@
 """The Monte Carlo runner: every case of a sweep times every realization, on a joblib pool.
 
-No physics lives here (style.md: the parallel path reuses the single-run function): the runner maps
+No physics lives here (the parallel path reuses the single-run function): the runner maps
 a realization function, :func:`ensemble.realization.simulate_realization` by default, over
 ``(case, realization)`` tasks and keeps the books.
 

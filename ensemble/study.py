@@ -1,4 +1,4 @@
-"""Error against run time: the scene at a ladder of time steps and ensemble sizes (design.md, Studies).
+"""Error against run time: the scene at a ladder of time steps and ensemble sizes (docs/performance.md).
 
 The study runs the same scene, with the same ``ensemble.seed``, at every time step of a ladder, each
 as an ordinary ensemble (:func:`ensemble.runner.run_ensemble`) in ``DIR/dt=<value>/``, so a study

@@ -1,4 +1,4 @@
-"""Column names of the output tables (design.md, "Tables"): the interface users and checks rely on."""
+"""Column names of the output tables (README, "The tables"): the interface users and checks rely on."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ Within a time step the kinematics are linearised about the configuration at the 
 incremental lattice of section 2.2.2): bar ``e`` between particles ``i`` and ``j`` keeps its start
 direction ``n`` and its length is ``d = d0 + n . (u_j - u_i)``. The bar laws (:mod:`kernels.laws`) are
 non-linear in ``d``, so the step is solved by Newton-Raphson with the consistent tangent
-``kt = -dN/dd`` (design.md: the paper's Eq. 13 secant gives the same equilibrium, more slowly). The
+``kt = -dN/dd`` (docs/model.md, Equilibrium: the paper's Eq. 13 secant gives the same equilibrium, more slowly). The
 geometry is updated after each step, and the next step's bars start from the updated directions, so the
 large rotations of compaction enter step by step, as in the paper.
 

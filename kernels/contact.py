@@ -54,7 +54,7 @@ __all__ = [
     "envelope_table",
 ]
 
-# Relative tolerance on the redistribution angle (brief: 1e-12 relative).
+# Relative tolerance on the redistribution angle (docs/model-contact.md: 1e-12 relative).
 _W_RTOL = 1e-12
 # Offset from the internal tangency at which a contained pair is evaluated (keeps h > 0).
 _D_INSIDE_RTOL = 1e-9

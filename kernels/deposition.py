@@ -11,7 +11,7 @@ Contact search uses a uniform spatial grid of square cells of side ``cell_mm >= 
 linked lists (``head[cell]`` is the last disk put in the cell, ``nxt[disk]`` the one before), so a
 disk's cost depends only on its neighbourhood, not on how many disks were placed before it.
 
-The rules (design.md, Stage 1, steps 2-6):
+The rules (docs/model.md, Stage 1):
 
 * drop abscissa: inverse-CDF of a curve over x, recomputed for every disk, with weight proportional
   to the depth of the bed surface below the drop height (the paper's stated intent, Fig. 1a);
@@ -1067,7 +1067,7 @@ def _deposit(cls, class_r, class_w, class_f, adaptive, v_cls, u_x, width, stop_h
 def deposit(class_r_mm, class_weight_N, cls, u_x, width_mm, stop_height_mm, modulus_MPa,
             grid_height_mm, lid_mm=math.inf, max_strikes=2**62, max_moves=500,
             class_fractions=None, v_cls=None):
-    """Random fall of a sequence of disks (paper 2.1, design.md Stage 1 steps 1-6).
+    """Random fall of a sequence of disks (paper 2.1; docs/model.md, Stage 1).
 
     Parameters
     ----------

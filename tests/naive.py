@@ -1,4 +1,4 @@
-"""Slow, obviously-correct twins of the kernels, for tests on tiny inputs (style.md).
+"""Slow, obviously-correct twins of the kernels, for tests on tiny inputs.
 
 Each section belongs to one kernel module; append new sections below, each under its own heading.
 """

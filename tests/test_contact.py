@@ -197,7 +197,7 @@ def test_contact_derivatives_match_finite_differences(r1, r2, f):
 
 
 def test_large_size_ratio_caps_at_once():
-    """20 : 1 (design.md robustness): with one angle for both disks the cap binds at any overlap."""
+    """20 : 1 (docs/robustness.md): with one angle for both disks the cap binds at any overlap."""
     for f in (1e-6, 1e-3, 0.05):
         d = 21.0 * (1 - f)
         assert c.redistribution_angle(d, 20.0, 1.0)[1]

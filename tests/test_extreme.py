@@ -1,4 +1,4 @@
-"""Robustness suite: stiff and extreme variants of the smoke scene (design.md, Robustness).
+"""Robustness suite: stiff and extreme variants of the smoke scene (docs/robustness.md).
 
 Every case runs through ``ensemble simulate configs/smoke.toml --set ...`` as a user would (click's
 CliRunner, in process so the kernels compile once) and must either

@@ -176,7 +176,7 @@ def test_huge_viscosity_is_finite(eta):
 
 
 def test_stiffness_ratio_1e9():
-    """ks A_ef,ic : kv = 1e9 (design.md robustness): finite, and the virtual part is not lost."""
+    """ks A_ef,ic : kv = 1e9 (docs/robustness.md): finite, and the virtual part is not lost."""
     kv = KS * math.pi * ((RC_I**2 + RC_J**2) / RC) ** 2 / 1e9
     n, kt, t = force(RC - 1e-3, RC - 1e-3, kv=kv)
     assert t == laws.BAR_CORE and np.isfinite(n) and np.isfinite(kt)

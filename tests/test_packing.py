@@ -1,4 +1,4 @@
-"""Stage 1 end to end (design.md Stage 1 steps 1-9): determinism, targets, invariants, the CLI."""
+"""Stage 1 end to end (docs/model.md, Stage 1): determinism, targets, invariants, the CLI."""
 
 from __future__ import annotations
 

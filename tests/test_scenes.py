@@ -1,4 +1,4 @@
-"""The scenes of design.md (section Scenes): every config in configs/ validates, and a few steps of
+"""The scenes of configs/ (README, Scenes): every config in configs/ validates, and a few steps of
 each run clean; the fully deformable particles of paper section 5 (``binder.fully_deformable``)."""
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from ensemble.config import Config, ConfigError, load_config, parse_override
 
 
 def fail(message: str, status: int = 2) -> None:
-    """Print one line on stderr and exit (2 = bad input, as design.md asks)."""
+    """Print one line on stderr and exit (2 = bad input, README, Commands)."""
     click.echo(f"error: {message}", err=True)
     sys.exit(status)
 

@@ -70,7 +70,7 @@ def command(
     atomic_write_text(out / "config.toml", config_to_toml(cfg))
     if run["status"] != "ok":
         # bad input found only once the scene is built (an unreachable porosity, a piston step too
-        # coarse for the particles) exits 2 like any other bad input (design.md)
+        # coarse for the particles) exits 2 like any other bad input (README, Commands)
         status = 2 if str(run["error"]).startswith("ConfigError") else 1
         fail(f"realization failed: {run['error']} (tables in {out}/)", status=status)
     s = result.steps

@@ -9,7 +9,11 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import tomllib
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as a package
+    import tomli as tomllib
 from matplotlib.figure import Figure
 
 from ensemble.io import read_frame, read_metadata
@@ -26,7 +30,7 @@ _CORE_FACE = "#7f7f7f"
 _BINDER_FACE = "#eadfc8"
 
 # Paper section 6 (Fig. 17c/d): maximum compaction reached in the tests, "approximately 3.5 %"
-# for PC0.25 and "approximately 6.0 %" for PC0.30; keyed by the scene names of design.md.
+# for PC0.25 and "approximately 6.0 %" for PC0.30; keyed by the scene names of configs/.
 MEASURED_MAX_COMPACTION = {"pervious-pc025": 0.035, "pervious-pc030": 0.060}
 
 # A point of k0 whose vertical pressure is below this fraction of the realization's largest is
