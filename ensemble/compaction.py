@@ -20,6 +20,7 @@ from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError
 from ensemble.lattice import Triangulation, triangulate
 from ensemble.particles import Packing
 from ensemble.realization import SimulationError
+from ensemble.snapshots import snapshot_schedule
 from ensemble.tables import BAR_TYPES
 from kernels import stepper as S
 from kernels.contact import envelope_table
@@ -211,12 +212,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     degs = np.arange(0.0, c.displacement_mm / h0 + cfg.output.record_every, cfg.output.record_every)
     rec_steps = np.unique(np.clip(np.round(degs * h0 / dz).astype(np.int64), 1, n_steps))
     rec_steps = np.unique(np.concatenate([rec_steps, [1, n_steps]])).astype(np.int64)
-    snap_req = sorted(set(cfg.output.snapshots_at))
-    snap_steps = {}
-    for s in snap_req:
-        k = int(round(s * h0 / dz))
-        if k <= n_steps:
-            snap_steps.setdefault(k, []).append(s)
+    snap_steps = snapshot_schedule(cfg.output, h0, dz, n_steps)
     stop_steps = np.array(sorted(k for k in snap_steps if k >= 1), dtype=np.int64)
     chunk = 2000
 

@@ -138,6 +138,9 @@ class EnsembleConfig:
 class OutputConfig:
     record_every: float = 0.001
     snapshots_at: tuple[float, ...] = ()
+    # a compaction-degree interval of regular snapshots (a film: ensemble export / animate), from 0
+    # and ending with the last step; 0 = none
+    snapshot_every: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -193,7 +196,13 @@ _NON_NEGATIVE = {
     "binder.thickness_ratio",
     "binder.core_fraction",
     "binder.binder_fraction",
+    "output.snapshot_every",
 }
+
+# Keys added after results were written, left out of the resolved config while at their default:
+# the config hash (provenance, and the case key that resume matches parts by) of a scene that does
+# not use them stays what it was, so an older run resumes and its tables are written unchanged.
+_OMITTED_AT_DEFAULT = {("output", "snapshot_every"): 0.0}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -452,6 +461,7 @@ def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
             k: (list(v) if isinstance(v, tuple) else v)
             for k, v in dataclasses.asdict(sec).items()
             if v is not None
+            and not ((f.name, k) in _OMITTED_AT_DEFAULT and v == _OMITTED_AT_DEFAULT[(f.name, k)])
         }
     if with_sweep and cfg.sweep:
         out["sweep"] = {k: list(v) for k, v in cfg.sweep.items()}

@@ -60,6 +60,12 @@ CASES = [
     ("box narrower than a particle", ("width_mm = 20.0", "width_mm = 4.5"), "scene.width_mm",
      "4.5"),
     ("broken TOML", ("[grading]", "[grading"), "CONFIG", "bad.toml"),
+    ("negative snapshot interval", ("[compaction]", "[output]\nsnapshot_every = -0.01\n[compaction]"),
+     "output.snapshot_every", "-0.01"),
+    ("infinite snapshot interval", ("[compaction]", "[output]\nsnapshot_every = inf\n[compaction]"),
+     "output.snapshot_every", "inf"),
+    ("NaN snapshot interval", ("[compaction]", "[output]\nsnapshot_every = nan\n[compaction]"),
+     "output.snapshot_every", "nan"),
 ]
 
 
