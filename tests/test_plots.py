@@ -278,6 +278,34 @@ def test_lattice_asks_for_a_realization_that_is_there(hand):
         lattice_figure(hand, case="a=1", realization=5)
 
 
+@pytest.mark.parametrize("n_levels", [1, 2])
+def test_lattice_title_and_legend_lie_on_the_page(tmp_path, n_levels):
+    """Issue 14, item 5: a page of one or two snapshots clipped its title and legend."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    tables = load_tables(_write_dir(tmp_path / "d", scene="paper-section4", cases=("",)))
+    s = tables.snapshots
+    tables.snapshots = s[s["snapshot"].isin([0.0, 0.2][:n_levels])]
+    fig = lattice_figure(tables)
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    page = fig.bbox
+    for artist in (fig._suptitle, *fig.legends):
+        box = artist.get_window_extent(renderer)
+        assert page.x0 <= box.x0 and box.x1 <= page.x1, artist
+        assert page.y0 <= box.y0 and box.y1 <= page.y1, artist
+
+
+def test_lattice_of_a_film_shows_what_snapshots_at_asked_or_nine():
+    from ensemble.plots.lattice import MAX_PANELS, _panel_levels
+
+    film = [round(0.01 * k, 12) for k in range(31)]
+    assert _panel_levels(film[:9], []) == film[:9]
+    assert _panel_levels(film, [0.0, 0.15, 0.3]) == [0.0, 0.15, 0.3]
+    spread = _panel_levels(film, [])
+    assert len(spread) == MAX_PANELS and spread[0] == 0.0 and spread[-1] == 0.3
+
+
 # -- Fig. 13a -------------------------------------------------------------------------------------
 
 
