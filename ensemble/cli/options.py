@@ -56,3 +56,19 @@ def config_errors_exit(f):
             fail(str(exc))
 
     return wrapper
+
+
+def progress_bar(total: int, desc: str, enabled: bool = True):
+    """A tqdm bar of frames on stderr that shows only once the work has taken a second, so a
+    short export prints nothing but its result."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit="frame",
+        file=sys.stderr,
+        leave=False,
+        delay=1.0,
+        disable=not enabled,
+    )

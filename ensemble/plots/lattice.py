@@ -235,7 +235,9 @@ def draw_lattice(ax, particles, bars, width_mm: float, h0_mm: float, degree: flo
             axis=1,
         )
         styles = ["--" if x else "-" for x in tension[sel]]
-        lc = LineCollection(segs, colors=BAR_COLOURS[t], linewidths=1.1, linestyles=styles, zorder=3)
+        lc = LineCollection(
+            segs, colors=BAR_COLOURS[t], linewidths=1.1, linestyles=styles, zorder=3
+        )
         lc.set_gid(f"bars:{t}")
         ax.add_collection(lc)
     top = h0_mm * (1.0 - degree)  # Eq. 14: the piston has travelled D h0
