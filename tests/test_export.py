@@ -301,3 +301,84 @@ def test_smoke_export_round_trip(smoke_film, tmp_path):
         np.testing.assert_array_equal(bars["length_mm"], want_b["length_mm"])
         np.testing.assert_array_equal(bars["bar_type"], want_b["bar_type"].map(BAR_TYPE_CODES))
         np.testing.assert_array_equal(bars["tension"].astype(bool), want_b["tension"])
+
+
+def test_animation_has_one_frame_per_snapshot(smoke_film, tmp_path):
+    from click.testing import CliRunner
+    from PIL import Image
+
+    from ensemble.cli import main
+
+    gif = tmp_path / "film.gif"
+    res = CliRunner().invoke(
+        main, ["animate", str(smoke_film), "--out", str(gif), "--fps", "5", "--dpi", "40"]
+    )
+    assert res.exit_code == 0, res.output
+    n_snapshots = pd.read_parquet(smoke_film / "snapshots.parquet")["snapshot"].nunique()
+    with Image.open(gif) as image:
+        assert image.n_frames == n_snapshots == 7
+        assert image.info["duration"] == 200  # 5 fps: 200 ms a frame
+
+
+def test_animation_frames_carry_degree_and_pressure(smoke_film):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from ensemble.plots.animation import frame_figure
+    from ensemble.snapshots import load_frames
+
+    film = load_frames(smoke_film)
+    fig, draw = frame_figure(film)
+    steps = pd.read_parquet(smoke_film / "steps.parquet")
+    last = film.frames[-1]
+    draw(len(film.frames) - 1)
+    corner = fig.axes[0].get_title(loc="left")
+    # the last snapshot is the last recorded step: its pressure is that row's, unrounded by
+    # interpolation; the corner shows 3 significant digits
+    assert last.pressure_MPa == steps["vertical_pressure_MPa"].iloc[-1]
+    assert (
+        f"{100 * last.compaction_degree:.2f} %" in corner
+        and f"{last.pressure_MPa:.3g} MPa" in corner
+    )
+    piston = next(ln for ln in fig.axes[0].lines if ln.get_gid() == "piston")
+    np.testing.assert_allclose(piston.get_ydata(), last.piston_mm, rtol=1e-15)
+
+
+def test_mp4_without_ffmpeg_says_so_and_suggests_gif(smoke_film, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+    from matplotlib import animation
+
+    from ensemble.cli import main
+
+    monkeypatch.setattr(animation.writers, "is_available", lambda name: False)
+    out = tmp_path / "film.mp4"
+    res = CliRunner().invoke(main, ["animate", str(smoke_film), "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    assert "ffmpeg" in res.output and "film.gif" in res.output
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_animate_refuses_bad_input(smoke_film, tmp_path):
+    from click.testing import CliRunner
+
+    from ensemble.cli import main
+
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    pd.read_parquet(smoke_film / "steps.parquet").to_parquet(plain / "steps.parquet")
+    for args, words in [
+        (
+            [str(smoke_film), "--out", str(tmp_path / "film.avi")],
+            ["unknown animation format", ".gif"],
+        ),
+        (
+            [str(smoke_film), "--realization", "3", "--out", str(tmp_path / "a.gif")],
+            ["realization 3"],
+        ),
+        ([str(plain), "--out", str(tmp_path / "b.gif")], ["no snapshots.parquet"]),
+    ]:
+        res = CliRunner().invoke(main, ["animate", *args])
+        assert res.exit_code == 2, (args, res.output)
+        assert res.output.startswith("error: ") and len(res.output.splitlines()) == 1, res.output
+        assert all(w in res.output for w in words), res.output
+    assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob("*.avi"))

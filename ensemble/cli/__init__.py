@@ -28,5 +28,5 @@ def _register() -> None:
 
 
 # One module per command; each defines ``command``.
-COMMANDS = ["check", "simulate", "pack", "run", "report", "plot", "study", "export"]
+COMMANDS = ["check", "simulate", "pack", "run", "report", "plot", "study", "export", "animate"]
 _register()
