@@ -34,7 +34,7 @@ class RealizationResult:
         The recorded rows of ``steps.parquet`` (STEPS_COLUMNS); empty when the realization failed
         before stage 2.
     snapshots : pandas.DataFrame or None
-        Rows of ``snapshots.parquet`` when ``output.snapshots_at`` asks for them.
+        Rows of ``snapshots.parquet`` when ``output.snapshots_at`` or ``output.snapshot_every`` asks.
     particles : pandas.DataFrame or None
         The stage-1 packing (PARTICLES_COLUMNS).
     """

@@ -42,7 +42,9 @@ def regular_degrees(every: float, final_degree: float) -> list[float]:
     return degrees
 
 
-def snapshot_schedule(output: OutputConfig, h0: float, dz: float, n_steps: int) -> dict[int, list[float]]:
+def snapshot_schedule(
+    output: OutputConfig, h0: float, dz: float, n_steps: int
+) -> dict[int, list[float]]:
     """The steps at which a snapshot is gathered, each with the requested degrees it stands for.
 
     ``output.snapshots_at`` first, as always (each degree at the nearest step; a degree beyond the
@@ -128,7 +130,9 @@ def _choose(have: Sequence[Any], wanted: Any, what: str, where: str) -> Any:
     if wanted is None:
         return have[0]
     if wanted not in have:
-        raise SnapshotsError(f"{where}: no {what} {wanted!r} in snapshots.parquet (has {list(have)})")
+        raise SnapshotsError(
+            f"{where}: no {what} {wanted!r} in snapshots.parquet (has {list(have)})"
+        )
     return wanted
 
 

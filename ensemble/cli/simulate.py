@@ -34,7 +34,7 @@ def command(
 
     The realization is number 0 of the ensemble that ``ensemble run`` would make with the same
     config and seed, so its tables are the same rows. Writes steps.parquet, runs.parquet (one row),
-    snapshots.parquet (when output.snapshots_at asks), particles.parquet and config.toml.
+    snapshots.parquet (when output.snapshots_at or output.snapshot_every asks), particles.parquet and config.toml.
     """
     cfg = load(config, overrides, **{"ensemble.seed": seed})
     if cfg.sweep:
