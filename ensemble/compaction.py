@@ -20,6 +20,7 @@ from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError
 from ensemble.errors import SimulationError
 from ensemble.lattice import Triangulation, triangulate
 from ensemble.particles import Packing
+from ensemble.snapshots import snapshot_schedule
 from ensemble.tables import BAR_TYPES
 from ensemble.units import G_MM_S2, KG_M3_TO_T_MM3
 from kernels import records as R
@@ -196,12 +197,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     degs = np.arange(0.0, c.displacement_mm / h0 + cfg.output.record_every, cfg.output.record_every)
     rec_steps = np.unique(np.clip(np.round(degs * h0 / dz).astype(np.int64), 1, n_steps))
     rec_steps = np.unique(np.concatenate([rec_steps, [1, n_steps]])).astype(np.int64)
-    snap_req = sorted(set(cfg.output.snapshots_at))
-    snap_ticks: dict[float, list[float]] = {}
-    for s in snap_req:
-        k = int(round(s * h0 / dz))
-        if k <= n_steps:
-            snap_ticks.setdefault(float(k), []).append(s)
+    snap_ticks = {float(k): v for k, v in snapshot_schedule(cfg.output, h0, dz, n_steps).items()}
     stop_t = np.array(sorted(k for k in snap_ticks if k >= 1), dtype=np.float64)
 
     # the binder envelope peak depends on the two total radii only: once per pair of radius classes

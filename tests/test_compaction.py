@@ -11,9 +11,9 @@ import pytest
 
 from ensemble.compaction import compact, step_schedule
 from ensemble.config import Config, apply_overrides
+from ensemble.errors import SimulationError
 from ensemble.lattice import triangulate
 from ensemble.particles import Packing
-from ensemble.realization import SimulationError
 from kernels.assembly import assemble_lattice, constrain, materials_record, particles_record
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve, band_to_dense
 from tests import naive

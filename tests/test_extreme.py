@@ -26,9 +26,9 @@ from click.testing import CliRunner
 from ensemble.cli import main
 from ensemble.compaction import KV_RTOL, compact, stiffest_contact_N_per_mm
 from ensemble.config import Config, apply_overrides
+from ensemble.errors import SimulationError
 from ensemble.lattice import triangulate
 from ensemble.particles import Packing
-from ensemble.realization import SimulationError
 from kernels.assembly import assemble_lattice, constrain, materials_record, particles_record
 from kernels.solve import PIVOT_RTOL, band_cholesky
 

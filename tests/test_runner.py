@@ -26,8 +26,9 @@ from click.testing import CliRunner
 
 from ensemble.cli import main
 from ensemble.config import config_hash, load_config
+from ensemble.errors import SimulationError
 from ensemble.io import read_metadata
-from ensemble.realization import RealizationResult, SimulationError
+from ensemble.realization import RealizationResult
 from ensemble.runner import case_name, plan_cases, realization_seed, run_ensemble
 from ensemble.tables import RUNS_COLUMNS, STEPS_COLUMNS, SUMMARY_QUANTITIES
 
