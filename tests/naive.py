@@ -291,3 +291,451 @@ def naive_bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, lc=N
         return n_virtual, 0
     return n + n_virtual, kind
 
+
+
+# =============================================================================================
+# Stage 2: kernels/stepper.py, assembly.py, verification.py (one compaction step, dense)
+#
+# Plain NumPy, written for clarity: a fresh scipy Delaunay triangulation every step, a dense
+# 2n x 2n tangent stiffness (degree of freedom 2 i is x of particle i, 2 i + 1 its y), and
+# numpy.linalg.solve for the Newton corrections. The rules follow docs/model.md (Stage 2); the
+# constants below are the numbers it states, written here rather than imported from the kernels.
+#
+# Left out, because they change the cost of a step but not its converged answer (each is
+# documented in docs/model.md as such):
+# - the Newton predictor: the first solve of every step starts from zero free increments (the
+#   imposed increments of the supports are set exactly), the re-solves after a support change
+#   from the last solution, as in the kernel;
+# - the factor reuse (MAX_CHEAP): every correction solves with the tangent of its own iterate;
+# - the take-back of the first solution when the verifications return to its supports: the twin
+#   solves that problem again;
+# - the warm starts of the redistribution angle and the envelope table of the binder law: the
+#   twin calls kernels.laws.bar_force / binder_force with their defaults (cold angle solve,
+#   envelope found as needed), which give the same values to the 1e-12 of the angle solve;
+# - the Delaunay validity check and the reuse of recent triangulations: the twin triangulates
+#   the centres afresh every step (by the Delaunay lemma the kernel's check gives the same
+#   triangulation except at co-circular ties; naive_delaunay_edges reports how close to a tie a
+#   step is, and the tests choose scenes far from one);
+# - the band ordering (reverse Cuthill-McKee) and the skyline Cholesky.
+# Kept, because they change the answer (or whether there is one): freezing of the bar types after
+# FREEZE_AFTER iterations, the tangent clamp max(kt, kv) (it changes the path, and the round-off
+# floor through |diag K|), backtracking (it changes the path across kinks), the round-off floors
+# of both convergence tests, the tension / crossing verifications with the hold of a support
+# caught again, the push-apart of core overlaps, the cut-off widening on a singular matrix and
+# the MAX_MOVE refusal.
+# =============================================================================================
+
+from scipy.spatial import Delaunay as _Delaunay  # noqa: E402
+from scipy.spatial import QhullError as _QhullError  # noqa: E402
+
+from kernels import laws as _laws  # noqa: E402
+
+NAIVE_FREEZE_AFTER = 4  # Newton iterations with free bar typing (docs/model.md, Kinks)
+NAIVE_BACKTRACK_GROWTH = 2.0  # a correction that more than doubles |g_free| is halved ...
+NAIVE_MIN_STEP_SHARE = 1.0 / 16.0  # ... down to 1/16 of it
+NAIVE_ROUNDOFF = 64.0  # ulps of the box size in the round-off floors
+NAIVE_HOLD_STEPS = 25  # a support caught again is held this many steps ...
+NAIVE_HOLD_SHARE = 1e-2  # ... unless its tension exceeds this share of the reactions
+NAIVE_MAX_MOVE = 0.5  # largest move in one step, in particle radii
+NAIVE_PIVOT_RTOL = 1e-13  # a mechanism: a pivot of the Jacobi-scaled K below this
+_EPS = float(np.finfo(float).eps)
+_FREE, _LEFT, _RIGHT, _FLOOR, _PISTON = 0, 1, 2, 1, 2  # support codes (kernels.verification)
+
+
+class NaiveStage2Error(RuntimeError):
+    """The twin's counterpart of a SimulationError (mechanism, no convergence, too far, ...)."""
+
+
+def naive_step_schedule(displacement_mm, velocity_mm_s, dt_s):
+    """Whole number of equal piston steps (docs/model.md, Time steps): (n, dz, dt used)."""
+    n = max(1, int(round(displacement_mm / (velocity_mm_s * dt_s))))
+    dz = displacement_mm / n
+    return n, dz, dz / velocity_mm_s
+
+
+def naive_sphere_weights_N(rc, rp, core_density_kg_m3, binder_density_kg_m3):
+    """Self-weight of the sphere each disk stands for [N] (t/mm^3 = 1e-12 kg/m^3, g = 9810)."""
+    vc = 4.0 / 3.0 * math.pi * rc**3
+    vb = 4.0 / 3.0 * math.pi * (rp**3 - rc**3)
+    return (vc * core_density_kg_m3 + vb * binder_density_kg_m3) * 1e-12 * 9810.0
+
+
+def naive_delaunay_edges(x, y):
+    """Edges (i < j, sorted) of the Delaunay triangulation of the centres, and the tie margin.
+
+    Fewer than three centres, or all on one line, have no triangulation: then all pairs (up to
+    three) or the chain of neighbours along the line, as docs/model.md says. The margin is the
+    smallest |in-circle determinant| over the interior edges, relative to the fourth power of the
+    mean distance: near 0 the triangulation is near a co-circular tie, where the kernel may keep
+    the other diagonal (inf when there is no interior edge).
+    """
+    n = len(x)
+    pts = np.column_stack([x, y])
+    tri = None
+    if n >= 3:
+        try:
+            tri = _Delaunay(pts)
+        except _QhullError:
+            tri = None
+    if tri is None or len(tri.simplices) == 0:
+        if n <= 3:
+            return sorted((i, j) for i in range(n) for j in range(i + 1, n)), math.inf
+        axis = int(np.argmax(np.ptp(pts, axis=0)))
+        order = np.argsort(pts[:, axis], kind="stable")
+        # (the kernel keeps the chain in line order; sorted here, which only matters to the
+        # order of the core push-aparts, and not at all when the particles are numbered along it)
+        chain = zip(order[:-1].tolist(), order[1:].tolist(), strict=True)
+        return sorted((min(a, b), max(a, b)) for a, b in chain), math.inf
+    if len(tri.coplanar):
+        raise NaiveStage2Error("a centre left out by Qhull (co-circular): choose another scene")
+    edges = set()
+    for s in tri.simplices:
+        for a, b in ((s[0], s[1]), (s[1], s[2]), (s[2], s[0])):
+            edges.add((int(min(a, b)), int(max(a, b))))
+    edges = sorted(edges)
+    # tie margin: for each pair of neighbouring triangles, the in-circle test of the far vertex
+    scale = np.mean([math.hypot(x[j] - x[i], y[j] - y[i]) for i, j in edges])
+    margin = math.inf
+    for t, s in enumerate(tri.simplices):
+        for k in range(3):
+            u = tri.neighbors[t, k]
+            if u <= t:
+                continue
+            far = [v for v in tri.simplices[u] if v not in s][0]
+            a, b, c = (pts[v] for v in s)
+            if np.cross(b - a, c - a) < 0:
+                b, c = c, b
+            rows = [[*(p - pts[far]), float((p - pts[far]) @ (p - pts[far]))] for p in (a, b, c)]
+            margin = min(margin, abs(float(np.linalg.det(np.array(rows)))) / scale**4)
+    return edges, margin
+
+
+def naive_frozen_bar_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ):
+    """The bar law with the contact / virtual state ``typ`` of the last iteration held fixed.
+
+    Written from the rule of docs/model.md (Kinks): a virtual bar keeps only its virtual spring,
+    unless its cores come to overlap (then it becomes a core bar); a contact bar keeps its binder
+    law (and within Ric_i + Ric_j, or when it was a core bar, its core spring) without the tension
+    cut-off. Returns (N, kt, type).
+    """
+    n = kv * (d0 - d)
+    kt = kv
+    rcs = rc_i + rc_j
+    rps = rp_i + rp_j
+    cores_overlap = rcs > 0.0 and d <= rcs
+    if typ == 0 and not cores_overlap:
+        return n, kt, 0
+    out = 1
+    if rps > rcs and d < rps:
+        nb, kb = _laws.binder_force(d, d0, rp_i, rp_j, E, eta, dt)
+        n += nb
+        kt += kb
+    if rcs > 0.0 and (cores_overlap or typ == 2):
+        rbar = (rc_i**2 + rc_j**2) / rcs
+        k = ks * math.pi * rbar**2
+        n += k * (rcs - d)
+        kt += k
+        out = 2
+    return n, kt, out
+
+
+def naive_assemble(x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, frozen_types=None):
+    """Dense out-of-balance force g (2n) and tangent K = -dg/du (2n x 2n) of the lattice.
+
+    Each bar keeps its start direction n; its length is d = d0 + n . (u_j - u_i) (the incremental
+    lattice, docs/model.md). N (compressive positive) pushes j along +n and i along -n. The
+    matrix takes max(kt, kv) per bar (the forces stay exact). Virtual wall bars add -kv u on
+    their degree of freedom. ``mat`` = (ks, E, eta, dt). Returns g, K, and per bar (N, type, d).
+    """
+    ks, E, eta, dt = mat
+    n = len(x0)
+    g = np.zeros(2 * n)
+    K = np.zeros((2 * n, 2 * n))
+    g[1::2] += fext_y
+    for i in range(n):
+        if wall_x[i]:
+            g[2 * i] -= kv * u[2 * i]
+            K[2 * i, 2 * i] += kv
+        if wall_y[i]:
+            g[2 * i + 1] -= kv * u[2 * i + 1]
+            K[2 * i + 1, 2 * i + 1] += kv
+    forces, types, lengths = [], [], []
+    for e, (i, j) in enumerate(bars):
+        c = np.array([x0[j] - x0[i], y0[j] - y0[i]])
+        d0 = float(np.linalg.norm(c))
+        nvec = c / d0
+        d = d0 + float(nvec @ (u[2 * j : 2 * j + 2] - u[2 * i : 2 * i + 2]))
+        if frozen_types is None:
+            N, kt, typ = _laws.bar_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv)
+        else:
+            N, kt, typ = naive_frozen_bar_force(
+                d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv, frozen_types[e]
+            )
+        forces.append(N)
+        types.append(int(typ))
+        lengths.append(d)
+        dofs = [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
+        b = np.concatenate([-nvec, nvec])  # dd/du over (u_i, u_j)
+        g[dofs] += N * b
+        K[np.ix_(dofs, dofs)] += max(kt, kv) * np.outer(b, b)
+    return g, K, np.array(forces), np.array(types, dtype=int), np.array(lengths)
+
+
+def naive_newton(x0, y0, u, fixed, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, tol, max_it,
+                 lscale):
+    """Newton-Raphson on the step's increments ``u`` (updated in place; fixed entries are set).
+
+    Converged when the out-of-balance force at the free degrees of freedom relative to
+    fref = |reactions| + |loads| and the last correction relative to |u| are both below ``tol``,
+    with the round-off floors of docs/model.md: fref >= 64 eps L |diag K_free| / tol and the
+    correction test passes below 64 eps L sqrt(2n). Returns a dict with g, the bar forces, types
+    and lengths at the accepted state, res, fref and flags of what fired (frozen, backtracked).
+    Raises NaiveStage2Error("singular") or ("no convergence").
+    """
+    n2 = len(u)
+    free = ~fixed
+    dfloor = NAIVE_ROUNDOFF * _EPS * lscale * math.sqrt(n2)
+    du = np.zeros(n2)
+    dnorm, unorm, lam, r_prev = math.inf, 0.0, 1.0, math.inf
+    it = 0
+    types = None
+    info = {"frozen": False, "backtracked": 0}
+    while True:
+        frozen = it >= NAIVE_FREEZE_AFTER
+        info["frozen"] |= frozen
+        g, K, N, types, d = naive_assemble(
+            x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, types if frozen else None
+        )
+        ffloor = NAIVE_ROUNDOFF * _EPS * lscale * float(np.linalg.norm(np.diag(K)[free]))
+        fref = float(np.linalg.norm(g[fixed]) + np.linalg.norm(fext_y))
+        fref = max(fref, ffloor / tol)
+        rfree = float(np.linalg.norm(g[free]))
+        res = rfree / fref if fref > 0.0 else (0.0 if rfree == 0.0 else math.inf)
+        if it > 0 and res <= tol and dnorm <= max(tol * unorm, dfloor):
+            info.update(g=g, K=K, N=N, types=types, d=d, res=res, fref=fref, iterations=it)
+            return info
+        if it >= max_it:
+            raise NaiveStage2Error(f"no convergence: res {res:.3g}, correction {dnorm:.3g}")
+        if it > 0 and rfree > NAIVE_BACKTRACK_GROWTH * r_prev and lam > NAIVE_MIN_STEP_SHARE:
+            lam *= 0.5  # take back half of the last applied share of the correction
+            u[free] -= lam * du[free]
+            dnorm *= 0.5
+            info["backtracked"] += 1
+            continue
+        r_prev, lam = rfree, 1.0
+        it += 1
+        Kff = K[np.ix_(free, free)]
+        dg = np.diag(Kff)
+        if np.any(dg <= 0.0):
+            raise NaiveStage2Error("singular")
+        scaled = Kff / np.sqrt(np.outer(dg, dg))  # Jacobi scaling: unit diagonal
+        if np.linalg.eigvalsh(scaled).min() < NAIVE_PIVOT_RTOL:
+            raise NaiveStage2Error("singular")
+        du = np.zeros(n2)
+        du[free] = np.linalg.solve(Kff, g[free])
+        u[free] += du[free]
+        dnorm = float(np.linalg.norm(du[free]))
+        unorm = float(np.linalg.norm(u))
+
+
+def naive_prescribed(x0, y0, rp, width, h_new, fix_x, fix_y):
+    """Increments that put each supported rim on its wall (the piston at h_new)."""
+    px = np.where(fix_x == _LEFT, rp - x0, np.where(fix_x == _RIGHT, width - rp - x0, 0.0))
+    py = np.where(fix_y == _FLOOR, rp - y0, np.where(fix_y == _PISTON, h_new - rp - y0, 0.0))
+    return px, py
+
+
+def naive_first_supports(x0, y0, rp, width, h_old, stol):
+    """Step 1: every rim within stol of a wall, the floor or the piston (piston before floor)."""
+    fix_x = np.where(x0 - rp <= stol, _LEFT, np.where(x0 + rp >= width - stol, _RIGHT, _FREE))
+    fix_y = np.where(y0 + rp >= h_old - stol, _PISTON, np.where(y0 - rp <= stol, _FLOOR, _FREE))
+    return fix_x.astype(int), fix_y.astype(int)
+
+
+def naive_wall_bars(x0, y0, rp, width, h_old, cutoff, fix_x, fix_y):
+    """Virtual wall bars: a free degree of freedom whose centre is within cutoff Rp of a wall."""
+    lim = cutoff * rp
+    wx = np.where(fix_x != _FREE, _FREE,
+                  np.where(x0 < lim, _LEFT, np.where(width - x0 < lim, _RIGHT, _FREE)))
+    wy = np.where(fix_y != _FREE, _FREE,
+                  np.where(y0 < lim, _FLOOR, np.where(h_old - y0 < lim, _PISTON, _FREE)))
+    return wx.astype(int), wy.astype(int)
+
+
+def naive_reactions(g, u, fix_x, fix_y, wall_x, wall_y, kv):
+    """(base, left, right, piston), compressive positive: -g at supports, -kv u of wall bars."""
+    rx, ry = -g[0::2], -g[1::2]
+    ux, uy = u[0::2], u[1::2]
+    base = ry[fix_y == _FLOOR].sum() - kv * uy[wall_y == _FLOOR].sum()
+    left = rx[fix_x == _LEFT].sum() - kv * ux[wall_x == _LEFT].sum()
+    right = -rx[fix_x == _RIGHT].sum() + kv * ux[wall_x == _RIGHT].sum()
+    top = -ry[fix_y == _PISTON].sum() + kv * uy[wall_y == _PISTON].sum()
+    return np.array([base, left, right, top])
+
+
+def naive_verify(x0, y0, u, rp, width, h_new, g, strength, ftol, ctol, allow_release, fix_x,
+                 fix_y, released, step, hold_until, hold_ftol):
+    """Fig. 7a/b: release supports pulled beyond the tensile strength, support crossings.
+
+    A support released and caught again in the same step keeps its support (``released`` = 2) and
+    is held for NAIVE_HOLD_STEPS steps, during which only a tension beyond ``hold_ftol`` releases
+    it. Updates the supports in place; returns (changes, events) with events a list of
+    ("release" | "catch" | "catch again", particle, axis).
+    """
+    events = []
+    for i in range(len(x0)):
+        r = (-g[2 * i], -g[2 * i + 1])
+        if allow_release and released[i] < 2:
+            lim = strength + (max(hold_ftol, ftol) if step < hold_until[i] else ftol)
+            pulls_x = (fix_x[i] == _LEFT and r[0] < -lim) or (fix_x[i] == _RIGHT and r[0] > lim)
+            pulls_y = (fix_y[i] == _FLOOR and r[1] < -lim) or (fix_y[i] == _PISTON and r[1] > lim)
+            if pulls_x:
+                fix_x[i] = _FREE
+                released[i] += 1
+                events.append(("release", i, "x"))
+            if pulls_y:
+                fix_y[i] = _FREE
+                released[i] += 1
+                events.append(("release", i, "y"))
+        for axis, fix, c, lo, hi, codes in (
+            ("x", fix_x, x0[i] + u[2 * i], 0.0, width, (_LEFT, _RIGHT)),
+            ("y", fix_y, y0[i] + u[2 * i + 1], 0.0, h_new, (_FLOOR, _PISTON)),
+        ):
+            if fix[i] != _FREE:
+                continue
+            if c - rp[i] < lo - ctol:
+                fix[i] = codes[0]
+            elif c + rp[i] > hi + ctol:
+                fix[i] = codes[1]
+            else:
+                continue
+            if released[i] > 0:
+                released[i] = 2
+                hold_until[i] = step + NAIVE_HOLD_STEPS
+                events.append(("catch again", i, axis))
+            else:
+                events.append(("catch", i, axis))
+    return len(events), events
+
+
+def naive_push_apart(x, y, rc, rp, width, h, bars, rtol):
+    """Fig. 7c: move both ends of a core overlap beyond rtol (Ric_i + Ric_j) apart by half of it,
+    bar by bar in (i, j) order, keeping every centre within Rp of the walls. Returns (worst
+    overlap, number of pushes)."""
+
+    def inside(c, r, length):
+        return 0.5 * length if length <= 2 * r else min(max(c, r), length - r)
+
+    worst, pushes = 0.0, 0
+    for i, j in bars:
+        rcs = rc[i] + rc[j]
+        if rcs <= 0.0:
+            continue
+        dx, dy = x[j] - x[i], y[j] - y[i]
+        d = math.hypot(dx, dy)
+        ov = rcs - d
+        worst = max(worst, ov)
+        if ov > rtol * rcs and d > 0.0:
+            sx, sy = 0.5 * ov * dx / d, 0.5 * ov * dy / d
+            x[i], y[i] = inside(x[i] - sx, rp[i], width), inside(y[i] - sy, rp[i], h)
+            x[j], y[j] = inside(x[j] + sx, rp[j], width), inside(y[j] + sy, rp[j], h)
+            pushes += 1
+    return worst, pushes
+
+
+def naive_geometric_type(d, rcs, rps):
+    """Fig. 8 by length: 2 core (d <= Ric_i + Ric_j), 1 binder (d < Rp_i + Rp_j), 0 none."""
+    if rcs > 0.0 and d <= rcs:
+        return 2
+    return 1 if d < rps else 0
+
+
+def naive_compaction(x, y, rc, rp, width, h0, n_steps, dz, dt, mat, kv, fext_y, strength,
+                     cutoff0=1.5, growth=1.25, max_retri=3, tol=1e-4, max_it=50, max_verify=20,
+                     overlap_rtol=0.01):
+    """The whole stage-2 time loop, dense, step by step; returns one dict per step.
+
+    Every step: triangulate the centres (scipy Delaunay), keep the bars d < c (Rp_i + Rp_j), carry
+    the supports (assigned at step 1), add the virtual wall bars, solve by Newton, verify the
+    supports and re-solve until nothing changes, widen the cut-off on a singular matrix, then move
+    the particles, refuse a move beyond NAIVE_MAX_MOVE radii, push apart core overlaps and record
+    the reactions and bar counts (by the linearised bar length of the accepted solve, Fig. 8).
+    """
+    x = np.array(x, dtype=float)
+    y = np.array(y, dtype=float)
+    n = len(x)
+    scale = float(np.mean(rp))
+    stol, ctol = 1e-6 * scale, 1e-9 * scale
+    lscale = max(width, h0)
+    hold_until = np.zeros(n, dtype=int)
+    fix_x = fix_y = None
+    out = []
+    for step in range(1, n_steps + 1):
+        h_old, h_new = h0 - dz * (step - 1), h0 - dz * step
+        x0, y0 = x.copy(), y.copy()
+        if step == 1:
+            fix_x, fix_y = naive_first_supports(x0, y0, rp, width, h_old, stol)
+        start_x, start_y = fix_x.copy(), fix_y.copy()
+        edges, tie_margin = naive_delaunay_edges(x0, y0)
+        cutoff = cutoff0
+        events = []
+        for retries in range(max_retri + 1):
+            bars = [(i, j) for i, j in edges
+                    if math.hypot(x0[j] - x0[i], y0[j] - y0[i]) < cutoff * (rp[i] + rp[j])]
+            fix_x, fix_y = start_x.copy(), start_y.copy()
+            released = np.zeros(n, dtype=int)
+            u = np.zeros(2 * n)
+            events = []
+            sol = None
+            try:
+                for vl in range(max_verify + 1):
+                    wall_x, wall_y = naive_wall_bars(x0, y0, rp, width, h_old, cutoff, fix_x, fix_y)
+                    px, py = naive_prescribed(x0, y0, rp, width, h_new, fix_x, fix_y)
+                    fixed = np.zeros(2 * n, dtype=bool)
+                    fixed[0::2] = fix_x != _FREE
+                    fixed[1::2] = fix_y != _FREE
+                    u[0::2][fix_x != _FREE] = px[fix_x != _FREE]
+                    u[1::2][fix_y != _FREE] = py[fix_y != _FREE]
+                    sol = naive_newton(x0, y0, u, fixed, bars, rc, rp, mat, kv, fext_y, wall_x,
+                                       wall_y, tol, max_it, lscale)
+                    changes, ev = naive_verify(
+                        x0, y0, u, rp, width, h_new, sol["g"], strength, tol * sol["fref"], ctol,
+                        vl < max_verify, fix_x, fix_y, released, step, hold_until,
+                        NAIVE_HOLD_SHARE * sol["fref"],
+                    )
+                    events += ev
+                    if changes == 0:
+                        break
+                else:
+                    raise NaiveStage2Error(f"verifications did not settle at step {step}")
+                break
+            except NaiveStage2Error as err:
+                if str(err) != "singular" or retries == max_retri:
+                    raise NaiveStage2Error(f"{err} at step {step}") from None
+                cutoff *= growth
+        ux, uy = u[0::2], u[1::2]
+        if np.any(ux**2 + uy**2 > (NAIVE_MAX_MOVE * rp) ** 2):
+            raise NaiveStage2Error(f"a particle moved too far at step {step}")
+        x, y = x0 + ux, y0 + uy
+        worst, pushes = naive_push_apart(x, y, rc, rp, width, h_new, bars, overlap_rtol)
+        react = naive_reactions(sol["g"], u, fix_x, fix_y, wall_x, wall_y, kv)
+        geo = [naive_geometric_type(d, rc[i] + rc[j], rp[i] + rp[j])
+               for (i, j), d in zip(bars, sol["d"], strict=True)]
+        geo = np.array(geo, dtype=int)
+        # how close each bar is to a change of its Fig. 8 type, relative to its length
+        margins = [abs(d - (rp[i] + rp[j])) / d for (i, j), d in zip(bars, sol["d"], strict=True)]
+        margins += [abs(d - (rc[i] + rc[j])) / d for (i, j), d in zip(bars, sol["d"], strict=True)
+                    if rc[i] + rc[j] > 0]
+        out.append({
+            "step": step, "h": h_new, "x0": x0, "y0": y0, "x": x.copy(), "y": y.copy(), "u": u.copy(),
+            "bars": bars, "N": sol["N"], "law_types": sol["types"], "d": sol["d"],
+            "base": react[0], "left": react[1], "right": react[2], "top": react[3],
+            "n_bars": len(bars), "n_none": int(np.sum(geo == 0)), "n_binder": int(np.sum(geo == 1)),
+            "n_core": int(np.sum(geo == 2)), "n_tension": int(np.sum((geo > 0) & (sol["types"] == 0))),
+            "res": sol["res"], "fref": sol["fref"], "g": sol["g"], "fix_x": fix_x.copy(),
+            "fix_y": fix_y.copy(), "wall_x": wall_x, "wall_y": wall_y, "cutoff": cutoff,
+            "retries": retries, "events": events, "frozen": sol["frozen"],
+            "backtracked": sol["backtracked"], "pushes": pushes, "worst_overlap": worst,
+            "tie_margin": tie_margin, "type_margin": min(margins) if margins else math.inf,
+        })
+    return out
