@@ -403,7 +403,7 @@ def naive_delaunay_edges(x, y):
                 continue
             far = [v for v in tri.simplices[u] if v not in s][0]
             a, b, c = (pts[v] for v in s)
-            if np.cross(b - a, c - a) < 0:
+            if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) < 0:
                 b, c = c, b
             rows = [[*(p - pts[far]), float((p - pts[far]) @ (p - pts[far]))] for p in (a, b, c)]
             margin = min(margin, abs(float(np.linalg.det(np.array(rows)))) / scale**4)
@@ -713,6 +713,11 @@ def naive_compaction(x, y, rc, rp, width, h0, n_steps, dz, dt, mat, kv, fext_y, 
                 if str(err) != "singular" or retries == max_retri:
                     raise NaiveStage2Error(f"{err} at step {step}") from None
                 cutoff *= growth
+        # the accepted state under the bar law typed afresh (no frozen state): near TOL when the
+        # freezing did not change the answer; larger where a frozen type (a core spring kept in
+        # tension past Ric_i + Ric_j, a tensile contact kept) balances the step
+        g_law = naive_assemble(x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y)[0]
+        law_res = float(np.linalg.norm(g_law[~fixed])) / sol["fref"]
         ux, uy = u[0::2], u[1::2]
         if np.any(ux**2 + uy**2 > (NAIVE_MAX_MOVE * rp) ** 2):
             raise NaiveStage2Error(f"a particle moved too far at step {step}")
@@ -735,7 +740,7 @@ def naive_compaction(x, y, rc, rp, width, h0, n_steps, dz, dt, mat, kv, fext_y, 
             "res": sol["res"], "fref": sol["fref"], "g": sol["g"], "fix_x": fix_x.copy(),
             "fix_y": fix_y.copy(), "wall_x": wall_x, "wall_y": wall_y, "cutoff": cutoff,
             "retries": retries, "events": events, "frozen": sol["frozen"],
-            "backtracked": sol["backtracked"], "pushes": pushes, "worst_overlap": worst,
+            "backtracked": sol["backtracked"], "law_res": law_res, "pushes": pushes, "worst_overlap": worst,
             "tie_margin": tie_margin, "type_margin": min(margins) if margins else math.inf,
         })
     return out
