@@ -336,7 +336,18 @@ def test_reactions_balance(name):
         assert abs(row.left_wall_reaction_N - row.right_wall_reaction_N) <= bound, r["step"]
 
 
-JIT_SUBSET = "column"  # -k expression of the subset run with NUMBA_DISABLE_JIT=1
+# -k expression of the subset run with NUMBA_DISABLE_JIT=1: the collinear chain with self-weight,
+# the core contacts and push-aparts, and a Delaunay lattice with tensile contacts (the whole file
+# takes about 4 s without JIT on these tiny scenes, 2.5 s for this subset)
+JIT_SUBSET = "column or small6 or nojit"
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") != "1", reason="only in the subprocess")
+def test_nojit_kernels_run_as_plain_python():
+    """In the subprocess numba compiles nothing: the comparisons above ran the kernels' Python."""
+    import numba
+
+    assert numba.config.DISABLE_JIT
 
 
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="already without JIT")
@@ -350,4 +361,5 @@ def test_jit_disabled_subset():
     elapsed = time.perf_counter() - t0
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
     assert " passed" in out.stdout and "failed" not in out.stdout, out.stdout[-2000:]
+    assert "skipped" not in out.stdout, out.stdout[-2000:]  # the nojit check ran
     print(f"NUMBA_DISABLE_JIT=1 subset: {elapsed:.1f} s")
