@@ -230,8 +230,11 @@ def test_scene_exercises_what_it_is_for_and_is_far_from_ties(name):
     assert all(r["retries"] == 0 for r in twin), "no mechanism in these scenes"
     # the freezing of the bar types fires (TOL = 1e-10 takes more than FREEZE_AFTER iterations)
     # but leaves the twin's accepted states in equilibrium under the bar law typed afresh, so
-    # they do not depend on the Newton path (where it does, the kernel's predictor path and the
-    # twin's may freeze different types and both be right: the report of tests/test_twin.py)
+    # they do not depend on the Newton path. Where a frozen type does balance the step, the
+    # kernel (from its predictor) and the twin (from zero) can freeze different types and both
+    # follow the rule: layered(6, 4, min_gap=-10.0) with eta = 1e-3 (row neighbours 7 and 8 with
+    # overlapping cores) parts by 0.02 mm at step 2, the kernel's state holding a core spring in
+    # tension past Ric_7 + Ric_8; such scenes are not compared here
     assert max(r["law_res"] for r in twin) <= 2 * TOL
 
 
