@@ -57,6 +57,13 @@ from ensemble.config import Config, ConfigError, apply_overrides
 from ensemble.realization import simulate_realization
 from ensemble.reducer import reduce_steps
 from ensemble.runner import EnsembleResult, plan_cases, run_ensemble
+from ensemble.tables import (
+    PRESSURE_QUANTITY,
+    SE_QUANTITIES,
+    SHARE_QUANTITIES,
+    STUDY_ZERO,
+)
+from ensemble.tables import STUDY_SHORT_NAMES as _SHORT
 
 __all__ = [
     "DT_FACTORS",
@@ -75,14 +82,10 @@ __all__ = [
     "recommend",
     "run_study",
     "format_study",
-    "plot_study",
 ]
 
 # The default ladder: the config's dt times these (2.5 decades; the last, finest, is the reference).
 DT_FACTORS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
-SHARE_QUANTITIES = ("frac_core", "frac_binder", "frac_none", "k0")
-PRESSURE_QUANTITY = "vertical_pressure_MPa"
-SE_QUANTITIES = (*SHARE_QUANTITIES, PRESSURE_QUANTITY)
 _ERROR_COLUMNS = [
     *(f"{q}_err_{s}" for q in SHARE_QUANTITIES for s in ("max", "rms")),
     "vertical_pressure_rel_err_max",
@@ -600,7 +603,9 @@ def run_study(
     result = StudyResult(out_dir, study, ens, recs, tolerance, ensembles)
     io.atomic_write_text(out_dir / "study.txt", format_study(result) + "\n")
     if plot:
-        plot_study(study, ens, out_dir / "study.png", tolerance)
+        from ensemble.plots.study import plot_study  # matplotlib only when a plot is drawn
+
+        plot_study(study, ens, out_dir / "study.png", tolerance.share)
     return result
 
 
@@ -624,25 +629,15 @@ def _warm_up(cfg: Config, jobs: int, fn: Callable) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Text and plot
+# Text (the figure: ensemble.plots.study)
 # ---------------------------------------------------------------------------------------------
-_SHORT = {
-    "frac_core": "core",
-    "frac_binder": "binder",
-    "frac_none": "none",
-    "k0": "k0",
-    PRESSURE_QUANTITY: "p_vert",
-}
-
-
-# Errors below this are round-off of curves that agree (1e-18 would squash a log axis): not drawn.
-_PLOT_ZERO = 1e-12
 
 
 def _fmt(x: float, spec: str = ".2g") -> str:
     if x is None or not np.isfinite(x):
         return "-"
-    return "0" if abs(x) < _PLOT_ZERO else format(x, spec)
+    # errors below STUDY_ZERO are round-off of curves that agree
+    return "0" if abs(x) < STUDY_ZERO else format(x, spec)
 
 
 def format_study(result: StudyResult) -> str:
@@ -708,117 +703,3 @@ def format_study(result: StudyResult) -> str:
     lines.append("Recommendation:")
     lines += [f"  {t}" for r in result.recommendations for t in r.text.splitlines()]
     return "\n".join(lines)
-
-
-def plot_study(
-    study: pd.DataFrame,
-    ensemble_table: pd.DataFrame,
-    path: str | Path,
-    tolerance: Tolerance = Tolerance(),
-) -> Path:
-    """``study.png``: error against wall time per dt (left), standard error against n (right)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cases = list(dict.fromkeys(study["case"]))
-    fig, axes = plt.subplots(
-        len(cases), 2, figsize=(12, 4.8 * len(cases)), squeeze=False, constrained_layout=True
-    )
-    colors = dict(
-        zip(SE_QUANTITIES, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False)
-    )
-    markers = dict(zip(SE_QUANTITIES, "osD^v", strict=True))
-    # frac_none = 1 - frac_binder - frac_core: the two errors coincide when there is no core
-    # contact, so the earlier lines get larger markers and stay visible under the later ones.
-    sizes = dict(zip(SE_QUANTITIES, (11, 10, 6, 7, 7), strict=True))
-    from matplotlib.ticker import LogFormatterSciNotation, NullFormatter, NullLocator
-
-    for row_axes, case in zip(axes, cases, strict=True):
-        ax, bx = row_axes
-        group = study[(study["case"] == case) & ~study["reference"]].sort_values("dt_s")
-        ref = study[(study["case"] == case) & study["reference"]]
-        columns = {q: f"{q}_err_max" for q in SHARE_QUANTITIES}
-        columns[PRESSURE_QUANTITY] = "vertical_pressure_rel_err_max"
-        x = group["wall_per_realization_s"].to_numpy(float)
-        top = np.full(len(group), np.nan)
-        omitted = []
-        for q, col in columns.items():
-            y = group[col].to_numpy(float)
-            good = np.isfinite(x) & np.isfinite(y) & (y > _PLOT_ZERO)
-            if not good.any():
-                omitted.append(_SHORT[q])
-                continue
-            label = _SHORT[q] + (" (rel.)" if q == PRESSURE_QUANTITY else "")
-            ax.plot(x[good], y[good], marker=markers[q], ms=sizes[q], color=colors[q], label=label)
-            top = np.fmax(top, np.where(good, y, np.nan))
-        picked = group["recommended"] if "recommended" in group else [False] * len(group)
-        for xi, ti, dt, rec in zip(x, top, group["dt_s"], picked, strict=True):
-            if np.isfinite(xi) and np.isfinite(ti):
-                text = f"dt={dt:g}" + (" (recommended)" if rec else "")
-                ax.annotate(
-                    text, (xi, ti), textcoords="offset points", xytext=(4, 6), fontsize=8,
-                    fontweight="bold" if rec else "normal",
-                )  # fmt: skip
-        ax.margins(x=0.08, y=0.12)  # room for the labels of the first and last dt
-        ax.axhline(
-            tolerance.share, color="0.4", ls="--", lw=1, label=f"tolerance {tolerance.share:g}"
-        )
-        if len(ref) and np.isfinite(ref["wall_per_realization_s"].iloc[0]):
-            ax.axvline(
-                ref["wall_per_realization_s"].iloc[0], color="0.6", ls=":", lw=1,
-                label=f"reference dt={ref['dt_s'].iloc[0]:g} s",
-            )  # fmt: skip
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())  # 2x10^-1, 3x10^-1, ... overlap
-        # A y range under a decade or two would otherwise show one labelled tick or none.
-        ax.yaxis.set_minor_formatter(LogFormatterSciNotation(minor_thresholds=(2, 1)))
-        ax.set_xlabel("run time per realization [s]")
-        ax.set_ylabel("max error of the mean curve vs. the finest dt")
-        title = "error against run time" + (f" ({case})" if case else "")
-        if omitted:
-            title += f"\n(zero at every dt: {', '.join(omitted)})"
-        ax.set_title(title, fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
-
-        ens = ensemble_table[ensemble_table["case"] == case]
-        anchors = []
-        for q in SE_QUANTITIES:
-            rows = ens[ens["quantity"] == q].sort_values("n")
-            if not len(rows):
-                continue
-            y = (rows["sem_rel"] if q == PRESSURE_QUANTITY else rows["sem"]).to_numpy(float)
-            n = rows["n"].to_numpy(float)
-            good = np.isfinite(y) & (y > _PLOT_ZERO)
-            if not good.any():
-                continue
-            label = _SHORT[q] + (" (rel.)" if q == PRESSURE_QUANTITY else "")
-            bx.plot(n[good], y[good], marker=markers[q], ms=sizes[q], color=colors[q], label=label)
-            anchors.append(y[good][0] * np.sqrt(n[good][0]))
-        if anchors:
-            n_all = np.array(sorted(ens["n"].unique()), dtype=float)
-            c = float(np.exp(np.mean(np.log(anchors))))
-            bx.plot(n_all, c / np.sqrt(n_all), color="k", ls="--", lw=1, label="∝ 1/sqrt(n)")
-        bx.axhline(
-            tolerance.share, color="0.4", ls=":", lw=1, label=f"tolerance {tolerance.share:g}"
-        )
-        bx.set_xscale("log")
-        bx.set_yscale("log")
-        if anchors:
-            bx.set_xticks(n_all, [f"{int(v)}" for v in n_all])
-            bx.xaxis.set_minor_locator(NullLocator())  # n ticks are the sizes; y keeps its minors
-        bx.yaxis.set_minor_formatter(LogFormatterSciNotation(minor_thresholds=(2, 1)))
-        bx.set_xlabel("realizations n")
-        bx.set_ylabel("standard error of the mean at the final degree")
-        dt_txt = f" at dt={ens['dt_s'].iloc[0]:g} s" if len(ens) else ""
-        bx.set_title(f"standard error against n{dt_txt}", fontsize=10)
-        bx.grid(True, which="both", alpha=0.3)
-        bx.legend(fontsize=8, loc="best")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

@@ -79,3 +79,18 @@ SNAPSHOT_COLUMNS = [
 ]
 
 BAR_TYPES = ("none", "binder", "core")  # codes 0, 1, 2 in the kernels
+
+
+# The quantities of the error-against-run-time study (ensemble.study, study.parquet)
+SHARE_QUANTITIES = ("frac_core", "frac_binder", "frac_none", "k0")
+PRESSURE_QUANTITY = "vertical_pressure_MPa"
+SE_QUANTITIES = (*SHARE_QUANTITIES, PRESSURE_QUANTITY)
+STUDY_SHORT_NAMES = {
+    "frac_core": "core",
+    "frac_binder": "binder",
+    "frac_none": "none",
+    "k0": "k0",
+    PRESSURE_QUANTITY: "p_vert",
+}
+# Errors below this are round-off of curves that agree (1e-18 would squash a log axis)
+STUDY_ZERO = 1e-12
