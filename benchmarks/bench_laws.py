@@ -76,7 +76,9 @@ def _geometry_loop(n, d, w_guess, rel, r1, r2, d_peak, lc_peak):
     m = d.shape[0]
     for k in range(n):
         i = k % m
-        lc, dlc, _, w = binder_contact_warm(d[i] * (1.0 + rel), r1, r2, d_peak, lc_peak, w_guess[i])
+        lc, dlc, _, w, _ = binder_contact_warm(
+            d[i] * (1.0 + rel), r1, r2, d_peak, lc_peak, w_guess[i]
+        )
         acc += lc + dlc + w
     return acc
 

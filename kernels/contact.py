@@ -7,9 +7,20 @@ half into each of the two cusps just outside the lens; with the same extra angle
 particles (the paper's simplification) this fixes the points P2, P3 and the contact length ``lc``.
 The effective binder contact area is the disk of diameter ``lc`` (section 3.2.2).
 
-Every function here is a jitted scalar (``@njit(cache=True)``) so that the bar laws
+Every kernel here is a jitted scalar (``@njit(cache=True)``) so that the bar laws
 (``kernels/laws.py``) can call it for every bar in every Newton iteration without allocating;
-``contact_lengths`` is the one array wrapper for Python callers.
+``envelope_table`` is the one Python function (a per-packing table of envelope peaks). The views
+that only tests use (lens area, cusp area, margins, cap, raw and cold contact length, an array
+wrapper) are thin Python over these kernels in ``tests/naive.py``.
+
+Two evaluations of the lens and the cusp construction coexist, on purpose: the angle solve
+(``_frame``, ``_pieces``, ``_solve_angle``, ``_raw_contact``) advances sines and cosines by addition
+formulas and calls no trigonometric function per iteration; the envelope search (``lens_geometry``,
+``_cusp``, ``_margin``, ``_margin_root``, ``_length_and_slope``, ``_capped_branch``) is written with
+plain trigonometry. They agree to round-off, not bit for bit (``_frame``'s ``h = sqrt(p) (0.5 / d)``
+is not ``sqrt(p) / (2 d)``), and the envelope search sets ``lc`` (so the bar force) in the
+envelope regime, so they are kept apart until a change of the bar forces in the last bits is
+accepted (docs/model-contact.md).
 
 Regimes (all continuous in ``d_mm``):
 
@@ -35,22 +46,12 @@ from numba import njit
 
 __all__ = [
     "lens_geometry",
-    "lens_area",
-    "cusp_area",
-    "tangency_margins",
-    "redistribution_cap",
-    "redistribution_angle",
-    "raw_contact_length",
-    "binder_contact",
-    "binder_contact_cached",
     "binder_contact_warm",
     "binder_contact_predicted",
     "predicted_angle",
     "envelope_peak",
-    "binder_contact_length",
     "effective_binder_area",
     "effective_binder_area_warm",
-    "contact_lengths",
     "envelope_table",
 ]
 
@@ -133,27 +134,27 @@ def lens_geometry(d_mm, r1_mm, r2_mm):
 
 
 @njit(cache=True)
-def lens_area(d_mm, r1_mm, r2_mm):
-    """Area A1 of the overlap lens of two circles (Fig. 10, region A1) [mm^2].
+def _lens_area(th1, th2, r1, r2):
+    """Area A1 of the overlap lens (Fig. 10, region A1) [mm^2] from its half-angles.
 
     ``A1 = r1^2 (th1 - sin th1 cos th1) + r2^2 (th2 - sin th2 cos th2)``, written as
-    ``r^2/2 (2 th - sin 2 th)`` with a cancellation-free ``x - sin x``. Returns 0 for
-    ``d >= r1 + r2`` and the smaller disk's area ``pi min(r1, r2)^2`` when one circle lies inside
-    the other.
+    ``r^2/2 (2 th - sin 2 th)`` with a cancellation-free ``x - sin x``.
     """
-    d, r1, r2 = d_mm, r1_mm, r2_mm
-    if d >= r1 + r2:
-        return 0.0
-    if d <= abs(r1 - r2):
-        rm = min(r1, r2)
-        return math.pi * rm * rm
-    th1, th2, _, _ = lens_geometry(d, r1, r2)
     return 0.5 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
 
 
 @njit(cache=True)
 def _cusp(w, s, r1, r2):
-    """G(w) for the lens angle sum ``s = th1 + th2``: see ``cusp_area``."""
+    """Area G(w) of one binder-filled cusp for the extra angle ``w`` [rad] (Fig. 10, region A2/2),
+    for the lens angle sum ``s = th1 + th2``.
+
+    The cusp is bounded by the arc of circle i from T to P2 (angles th1 .. th1 + w), the arc of
+    circle j from T to P3 (th2 .. th2 + w, from -x at centre j) and the segment P2 P3:
+    ``G = area(T, P2, P3) - r1^2/2 (w - sin w) - r2^2/2 (w - sin w)``, the triangle minus the two
+    circular segments cut off by the chords T P2 and T P3 (they lie inside the triangle while the
+    construction is valid, see ``_margin``). With half-angle identities the triangle is
+    ``2 r1 r2 sin^2(w/2) sin(th1 + th2 + w)``, free of cancellation for small ``w``.
+    """
     sw = math.sin(0.5 * w)
     return 2.0 * r1 * r2 * sw * sw * math.sin(s + w) - 0.5 * (r1 * r1 + r2 * r2) * _x_minus_sin(w)
 
@@ -166,27 +167,13 @@ def _cusp_dw(w, s, r1, r2):
 
 
 @njit(cache=True)
-def cusp_area(w, d_mm, r1_mm, r2_mm):
-    """Area G(w) of one binder-filled cusp for the extra angle ``w`` [rad] (Fig. 10, region A2/2).
-
-    The cusp is bounded by the arc of circle i from T to P2 (angles th1 .. th1 + w), the arc of
-    circle j from T to P3 (th2 .. th2 + w, from -x at centre j) and the segment P2 P3:
-    ``G = area(T, P2, P3) - r1^2/2 (w - sin w) - r2^2/2 (w - sin w)``, the triangle minus the two
-    circular segments cut off by the chords T P2 and T P3 (they lie inside the triangle while the
-    construction is valid, see ``tangency_margins``). With half-angle identities the triangle is
-    ``2 r1 r2 sin^2(w/2) sin(th1 + th2 + w)``, free of cancellation for small ``w``.
-    Requires ``|r1 - r2| < d < r1 + r2``.
-    """
-    th1, th2, _, _ = lens_geometry(d_mm, r1_mm, r2_mm)
-    return _cusp(w, th1 + th2, r1_mm, r2_mm)
-
-
-@njit(cache=True)
 def _margin(w, th_own, s, d, r_other):
     """Reduced tangency margin of the disk whose lens half-angle is ``th_own``.
 
     ``(P_other - P_own) . n_own = 2 sin(w/2) * margin``: the segment P2P3 leaves this disk (stays
-    outside it) iff margin >= 0. margin(0) = r_other sin(s) > 0.
+    outside it) iff margin >= 0. margin(0) = r_other sin(s) > 0. The construction of ``_cusp`` is
+    a region outside both circles iff both margins (m_i: ``th_own = th1``, ``r_other = r2``; m_j:
+    swapped) are non-negative; the cap ``w_max`` is the first root of either (``_cap_angle``).
     """
     return 2.0 * r_other * math.sin(s + w) * math.cos(0.5 * w) - d * math.sin(th_own + 0.5 * w)
 
@@ -198,19 +185,6 @@ def _margin_dw(w, th_own, s, d, r_other):
         - r_other * math.sin(s + w) * math.sin(0.5 * w)
         - 0.5 * d * math.cos(th_own + 0.5 * w)
     )
-
-
-@njit(cache=True)
-def tangency_margins(w, d_mm, r1_mm, r2_mm):
-    """Tangency margins (m_i, m_j) of the cusp construction at angle ``w``.
-
-    ``m_i >= 0`` iff the segment P2 P3 stays outside disk i (it leaves P2 outwards), likewise
-    ``m_j`` at P3. The construction of ``cusp_area`` is a region outside both circles iff both are
-    non-negative; the cap ``w_max`` is the first root of either.
-    """
-    th1, th2, _, _ = lens_geometry(d_mm, r1_mm, r2_mm)
-    s = th1 + th2
-    return _margin(w, th1, s, d_mm, r2_mm), _margin(w, th2, s, d_mm, r1_mm)
 
 
 @njit(cache=True)
@@ -239,19 +213,20 @@ def _margin_root(th_own, s, d, r_other, w_hi):
 
 
 @njit(cache=True)
-def redistribution_cap(d_mm, r1_mm, r2_mm):
-    """The cap ``w_max`` [rad]: the largest extra angle for which the cusp construction is valid.
+def _cap_angle(d, r1, r2, th1, th2, s):
+    """The cap ``w_max`` [rad] and the disk that binds it (0: i, 1: j), from the lens angles.
 
-    First root of the two tangency margins (``tangency_margins``): at ``w_max`` the segment P2P3
-    touches one of the circles (for equal radii, P2P3 is then the common external tangent and
+    ``w_max`` is the largest extra angle for which the cusp construction is valid: the first root
+    of the two tangency margins ``_margin`` (m_i, m_j). At ``w_max`` the segment P2P3 touches one
+    of the circles (for equal radii, P2P3 is then the common external tangent and
     ``th + w_max = pi/2``). Requires ``|r1 - r2| < d < r1 + r2``.
     """
-    th1, th2, _, _ = lens_geometry(d_mm, r1_mm, r2_mm)
-    s = th1 + th2
     w_hi = math.pi - max(th1, th2)  # both margins are negative there (docs/model-contact.md)
-    wi = _margin_root(th1, s, d_mm, r2_mm, w_hi)
-    wj = _margin_root(th2, s, d_mm, r1_mm, w_hi)
-    return min(wi, wj)
+    wi = _margin_root(th1, s, d, r2, w_hi)
+    wj = _margin_root(th2, s, d, r1, w_hi)
+    if wi <= wj:
+        return wi, 0
+    return wj, 1
 
 
 @njit(cache=True)
@@ -296,7 +271,7 @@ def _half_angle_move(w, sw, cw, wn):
 
 
 @njit(cache=True)
-def _frame_full(d, r1, r2):
+def _frame(d, r1, r2):
     """Lens tip, angles and their sines and cosines, once per distance (Fig. 10).
 
     Returns ``th1, th2, h, a, b, s1, c1, s2, c2, sS, cS, inv_d`` with ``s1 = sin th1 ~ h / r1``,
@@ -304,7 +279,8 @@ def _frame_full(d, r1, r2):
     and cosine of ``S = th1 + th2`` and ``inv_d = 1 / d``. Every angle the construction needs is
     then ``th + k w / 2``, whose sine and cosine follow from those of ``w / 2`` by the addition
     formulas: an iteration of the angle solve costs no trigonometric call. The values are those of
-    ``lens_geometry`` to round-off, with one division by ``d`` and one for both normalisations.
+    ``lens_geometry`` to round-off (not bit for bit), with one division by ``d`` and one for both
+    normalisations.
     """
     inv_d = 1.0 / d
     half = 0.5 * inv_d
@@ -327,12 +303,6 @@ def _frame_full(d, r1, r2):
     th1 = math.atan2(h, a)
     th2 = math.atan2(h, b)
     return th1, th2, h, a, b, s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2, inv_d
-
-
-@njit(cache=True)
-def _frame(d, r1, r2):
-    """``_frame_full`` without ``inv_d``: ``th1, th2, h, a, b, s1, c1, s2, c2, sS, cS``."""
-    return _frame_full(d, r1, r2)[:11]
 
 
 @njit(cache=True)
@@ -455,16 +425,17 @@ def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
 
 
 @njit(cache=True)
-def _raw_warm(d, r1, r2, w_guess):
-    """``raw_contact_length`` plus the angle: ``(lc, dlc/dd, capped, w)`` (Fig. 10)."""
-    lc, dlc, capped, w, _ = _raw_warm_full(d, r1, r2, w_guess)
-    return lc, dlc, capped, w
+def _raw_contact(d, r1, r2, w_guess):
+    """Contact length of the equal-angle construction, before the envelope (Fig. 10).
 
+    ``lc = y_P2 + y_P3 = r1 sin(th1 + w) + r2 sin(th2 + w)`` with ``w`` the redistribution angle
+    (the root of ``G(w) = A1/2``, capped at ``w_max``; ``lc`` = the chord 2h at w = 0), solved from
+    ``w_guess`` (``_solve_angle``). Requires ``|r1 - r2| < d < r1 + r2``.
 
-@njit(cache=True)
-def _raw_warm_full(d, r1, r2, w_guess):
-    """``_raw_warm`` plus the angle's slope: ``(lc, dlc/dd, capped, w, dw/dd)`` (Fig. 10)."""
-    th1, th2, h, a, b, s1, c1, s2, c2, ss, cs, inv_d = _frame_full(d, r1, r2)
+    Returns ``(lc, dlc/dd, capped, w, dw/dd)``: the derivatives by implicit differentiation of
+    G(w) = A1/2, or of the binding tangency margin when capped (docs/model-contact.md).
+    """
+    th1, th2, h, a, b, s1, c1, s2, c2, ss, cs, inv_d = _frame(d, r1, r2)
     target = 0.25 * (r1 * r1 * _segment(th1, s1, c1) + r2 * r2 * _segment(th2, s2, c2))  # A1/2
     if target <= 0.0:
         w, sw, cw, binding = 0.0, 0.0, 1.0, -1
@@ -507,48 +478,6 @@ def _raw_warm_full(d, r1, r2, w_guess):
 
 
 @njit(cache=True)
-def redistribution_angle(d_mm, r1_mm, r2_mm):
-    """Extra angle ``w`` [rad] that moves the lens binder into the two cusps (Fig. 10, A2 = A1).
-
-    Solves ``cusp_area(w) = lens_area / 2`` (half the lens into each of the upper and lower cusps)
-    by safeguarded Newton to 1e-12 relative, capped at ``redistribution_cap``.
-
-    Returns
-    -------
-    w : float
-        The angle [rad]; 0 without overlap and, as a sentinel, 0 when one circle lies inside the
-        other (no lens tip).
-    capped : bool
-        True when the cap binds (the cusp cannot hold half the lens; also for the inside case).
-    """
-    d, r1, r2 = d_mm, r1_mm, r2_mm
-    if d >= r1 + r2:
-        return 0.0, False
-    if d <= abs(r1 - r2):
-        return 0.0, True
-    _, _, capped, w = _raw_warm(d, r1, r2, -1.0)
-    return w, capped
-
-
-@njit(cache=True)
-def raw_contact_length(d_mm, r1_mm, r2_mm):
-    """Contact length of the equal-angle construction, before the envelope (Fig. 10).
-
-    ``lc = y_P2 + y_P3 = r1 sin(th1 + w) + r2 sin(th2 + w)`` with ``w`` from
-    ``redistribution_angle`` (``lc`` = the chord 2h at w = 0). Requires ``|r1 - r2| < d < r1 + r2``.
-
-    Returns
-    -------
-    lc_mm, dlc_dd : float
-        The length and its derivative with respect to ``d`` (implicit differentiation of
-        G(w) = A1/2, or of the binding tangency margin when capped; docs/model-contact.md).
-    capped : bool
-    """
-    lc, dlc, capped, _ = _raw_warm(d_mm, r1_mm, r2_mm, -1.0)
-    return lc, dlc, capped
-
-
-@njit(cache=True)
 def _length_and_slope(d, r1, r2, th1, th2, h, a, w, capped, binding):
     """lc, dlc/dd and dw/dd for a solved angle w (implicit differentiation, see the docs)."""
     s = th1 + th2
@@ -583,14 +512,8 @@ def _capped_branch(d, r1, r2):
     """On the capped branch at d: (F, dF/dd, lc, dlc/dd), F = 2 G(w_max) - A1 (>= 0: uncapped)."""
     th1, th2, h, a = lens_geometry(d, r1, r2)
     s = th1 + th2
-    w_hi = math.pi - max(th1, th2)
-    wi = _margin_root(th1, s, d, r2, w_hi)
-    wj = _margin_root(th2, s, d, r1, w_hi)
-    if wi <= wj:
-        w, binding = wi, 0
-    else:
-        w, binding = wj, 1
-    a1 = 0.5 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
+    w, binding = _cap_angle(d, r1, r2, th1, th2, s)
+    a1 = _lens_area(th1, th2, r1, r2)
     lc, dlc, dw = _length_and_slope(d, r1, r2, th1, th2, h, a, w, True, binding)
     sw = math.sin(0.5 * w)
     g_s = 2.0 * r1 * r2 * sw * sw * math.cos(s + w)
@@ -679,29 +602,16 @@ def _peak_from(d, lc, r1, r2):
 
 
 @njit(cache=True)
-def binder_contact(d_mm, r1_mm, r2_mm):
-    """Contact length ``lc`` [mm] with its derivative, after the envelope (Fig. 10, section 3.2.1).
-
-    ``lc(d) = max over d' in [d, r1 + r2) of raw_contact_length(d')``: the raw curve increases with
-    the overlap up to a single stationary point (past the cap, for unequal radii) and falls beyond;
-    past that point ``lc`` is held at the peak value and its derivative is 0. For
-    ``d <= |r1 - r2|`` (one circle inside the other) the value at the internal tangency is used.
-
-    Returns
-    -------
-    lc_mm : float
-    dlc_dd : float
-        d(lc)/d(d) [-], <= 0.
-    capped : bool
-        True when the redistribution cap or the envelope binds.
-    """
-    lc, dlc, capped, _ = binder_contact_warm(d_mm, r1_mm, r2_mm, -1.0, 0.0, -1.0)
-    return lc, dlc, capped
-
-
-@njit(cache=True)
 def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
-    """``binder_contact_cached`` that also returns the angle and can start from a known one.
+    """Contact length ``lc`` [mm] with its derivative, after the envelope (Fig. 10, section 3.2.1),
+    the angle solve started from ``w_guess``.
+
+    ``lc(d) = max over d' in [d, r1 + r2) of`` the raw contact length ``lc(d')``: the raw curve
+    increases with the overlap up to a single stationary point (past the cap, for unequal radii)
+    and falls beyond; past that point ``lc`` is held at the peak value and its derivative is 0.
+    For ``d <= |r1 - r2|`` (one circle inside the other) the value at the internal tangency is
+    used. Below ``d_peak`` (when given) the envelope holds ``lc = lc_peak`` with no geometry to
+    solve; otherwise the peak is searched for as needed (the same search as ``envelope_peak``).
 
     The bar laws evaluate the same pair again and again at distances that differ by ~1e-4
     relative between time steps and ~1e-7 between Newton iterations: the angle ``w`` of the
@@ -713,7 +623,7 @@ def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
         Centre distance and the two total radii [mm].
     d_peak, lc_peak : float
         The pair's envelope peak (:func:`envelope_peak`); ``d_peak < 0``: none or not known (then
-        it is searched for as needed, as in :func:`binder_contact`).
+        it is searched for as needed).
     w_guess : float
         Start of the angle solve [rad], typically the ``w`` this function returned for the same
         pair before; ``< 0`` (or 0, or outside the solve's bracket) for a cold start. Any guess
@@ -722,20 +632,13 @@ def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     Returns
     -------
     lc_mm, dlc_dd : float
-        Contact length [mm] and its d-derivative [-] (Fig. 10, after the envelope).
+        Contact length [mm] and its d-derivative [-] (<= 0).
     capped : bool
         True when the redistribution cap or the envelope binds.
-    w : float
-        The solved redistribution angle [rad]; -1 where no angle is solved (no overlap, envelope
-        hold, one circle inside the other).
+    w, dw_dd : float
+        The solved redistribution angle [rad] and its d-derivative [rad/mm]; -1 and 0 where no
+        angle is solved (no overlap, envelope hold, one circle inside the other).
     """
-    lc, dlc, capped, w, _ = _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
-    return lc, dlc, capped, w
-
-
-@njit(cache=True)
-def _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
-    """``binder_contact_warm`` plus ``dw/dd`` (0 where no angle is solved)."""
     d, r1, r2 = d_mm, r1_mm, r2_mm
     rs = r1 + r2
     if d >= rs:
@@ -746,7 +649,7 @@ def _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     if inside:
         # no lens tip: evaluate at the internal tangency (relative offset keeps h > 0)
         d = abs(r1 - r2) + _D_INSIDE_RTOL * rs
-    lc, dlc, capped, w, dw = _raw_warm_full(d, r1, r2, w_guess)
+    lc, dlc, capped, w, dw = _raw_contact(d, r1, r2, w_guess)
     if dlc * rs <= _FLAT_SLOPE * lc:  # dlc <= _FLAT_SLOPE lc / rs, without the division
         if inside:
             return lc, 0.0, True, -1.0, 0.0
@@ -788,7 +691,7 @@ def binder_contact_predicted(d_mm, r1_mm, r2_mm, d_peak, lc_peak, d_prev, w_prev
         its d-derivative [rad/mm] (0 where none is solved): the next call's ``w_prev, dw_prev``.
     """
     w_guess = predicted_angle(d_mm, d_prev, w_prev, dw_prev)
-    return _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
+    return binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
 
 
 @njit(cache=True, inline="always")
@@ -804,38 +707,21 @@ def predicted_angle(d_mm, d_prev, w_prev, dw_prev):
 
 @njit(cache=True)
 def envelope_peak(r1_mm, r2_mm):
-    """Where the envelope of ``binder_contact`` starts to hold: ``(d_peak, lc_peak)`` [mm].
+    """Where the envelope of ``binder_contact_warm`` starts to hold: ``(d_peak, lc_peak)`` [mm].
 
     The peak depends on the two radii only, so a caller that meets the same pair of radii again
     and again (every bar of a graded packing, every Newton iteration) computes it once and passes it
-    to :func:`binder_contact_cached`. ``d_peak = -1`` when the raw curve never rises with ``d``
-    (no envelope: the raw construction holds down to one circle inside the other).
+    to :func:`binder_contact_warm` (or the functions over it). ``d_peak = -1`` when the raw curve
+    never rises with ``d`` (no envelope: the raw construction holds down to one circle inside the
+    other).
     """
     r1, r2 = r1_mm, r2_mm
     rs = r1 + r2
     d = abs(r1 - r2) + _D_INSIDE_RTOL * rs
-    lc, dlc, _ = raw_contact_length(d, r1, r2)
+    lc, dlc, _, _, _ = _raw_contact(d, r1, r2, -1.0)
     if dlc <= _FLAT_SLOPE * lc / rs:
         return -1.0, 0.0
     return _peak_from(d, lc, r1, r2)
-
-
-@njit(cache=True)
-def binder_contact_cached(d_mm, r1_mm, r2_mm, d_peak, lc_peak):
-    """``binder_contact`` with the envelope peak of the pair given (from :func:`envelope_peak`).
-
-    Below ``d_peak`` the envelope holds ``lc = lc_peak`` (slope 0) with no geometry to solve; at and
-    above it (or with ``d_peak < 0``) this is ``binder_contact``. Same values, to round-off.
-    """
-    lc, dlc, capped, _ = binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, -1.0)
-    return lc, dlc, capped
-
-
-@njit(cache=True)
-def binder_contact_length(d_mm, r1_mm, r2_mm):
-    """Contact length ``lc`` [mm] of two binder-coated disks (Fig. 10); see ``binder_contact``."""
-    lc, _, _ = binder_contact(d_mm, r1_mm, r2_mm)
-    return lc
 
 
 @njit(cache=True)
@@ -858,49 +744,8 @@ def effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     :func:`binder_contact_predicted` (-1 and 0 where no angle is solved), from which the caller
     predicts the guess of the next evaluation of the same pair.
     """
-    lc, dlc, _, w, dw = _contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
+    lc, dlc, _, w, dw = binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess)
     return 0.25 * math.pi * lc * lc, 0.5 * math.pi * lc * dlc, w, dw
-
-
-@njit(cache=True)
-def _contact_lengths_kernel(d, r1, r2, lc_out, capped_out):
-    for k in range(d.shape[0]):
-        lc, _, capped = binder_contact(d[k], r1[k], r2[k])
-        lc_out[k] = lc
-        capped_out[k] = capped
-
-
-def contact_lengths(d_mm, r1_mm, r2_mm):
-    """Vectorised ``binder_contact_length`` over arrays (broadcast) of distances and radii.
-
-    Parameters
-    ----------
-    d_mm, r1_mm, r2_mm : array_like
-        Centre distances and total radii [mm]; radii must be positive, distances non-negative.
-
-    Returns
-    -------
-    lc_mm : numpy.ndarray of float64
-        Contact lengths.
-    capped : numpy.ndarray of bool
-        Where the redistribution cap or the envelope binds (the binder of the lens does not all
-        fit into the cusps).
-    """
-    d, r1, r2 = np.broadcast_arrays(
-        np.asarray(d_mm, dtype=np.float64),
-        np.asarray(r1_mm, dtype=np.float64),
-        np.asarray(r2_mm, dtype=np.float64),
-    )
-    shape = d.shape
-    d, r1, r2 = (np.ascontiguousarray(x).ravel() for x in (d, r1, r2))
-    if np.any(~(r1 > 0.0)) or np.any(~(r2 > 0.0)):
-        raise ValueError("contact_lengths: radii must be positive and finite")
-    if np.any(~(d >= 0.0)) or not np.all(np.isfinite(d)):
-        raise ValueError("contact_lengths: distances must be finite and non-negative")
-    lc = np.empty(d.shape[0])
-    capped = np.empty(d.shape[0], dtype=np.bool_)
-    _contact_lengths_kernel(d, r1, r2, lc, capped)
-    return lc.reshape(shape), capped.reshape(shape)
 
 
 # Above this many distinct total radii the K x K table of envelope peaks is not built (a packing of

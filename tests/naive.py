@@ -291,3 +291,100 @@ def naive_bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, lc=N
         return n_virtual, 0
     return n + n_virtual, kind
 
+
+
+# =============================================================================================
+# Contact geometry: test-only views of kernels/contact.py
+# Thin Python over the kernels the bar laws run (no second implementation): the lens, cusp,
+# margins and cap of the envelope search, the raw construction of the angle solve, the contact
+# length with a cold start and no envelope table, and an array wrapper. Tests compare them with
+# the naive twins above and with the kernels started differently.
+# =============================================================================================
+
+from kernels import contact as _contact  # noqa: E402
+
+
+def lens_area(d, r1, r2):
+    """Area A1 of the overlap lens [mm^2] (Fig. 10); 0 without overlap, the smaller disk's area
+    ``pi min(r1, r2)^2`` when one circle lies inside the other."""
+    if d >= r1 + r2:
+        return 0.0
+    if d <= abs(r1 - r2):
+        rm = min(r1, r2)
+        return math.pi * rm * rm
+    th1, th2, _, _ = _contact.lens_geometry(d, r1, r2)
+    return _contact._lens_area(th1, th2, r1, r2)
+
+
+def cusp_area(w, d, r1, r2):
+    """G(w), the area of one binder-filled cusp at extra angle ``w`` (``kernels.contact._cusp``)."""
+    th1, th2, _, _ = _contact.lens_geometry(d, r1, r2)
+    return _contact._cusp(w, th1 + th2, r1, r2)
+
+
+def tangency_margins(w, d, r1, r2):
+    """(m_i, m_j): ``m >= 0`` iff the segment P2P3 stays outside that disk (``_margin``)."""
+    th1, th2, _, _ = _contact.lens_geometry(d, r1, r2)
+    s = th1 + th2
+    return _contact._margin(w, th1, s, d, r2), _contact._margin(w, th2, s, d, r1)
+
+
+def redistribution_cap(d, r1, r2):
+    """The cap ``w_max`` [rad], first root of either tangency margin (``_cap_angle``)."""
+    th1, th2, _, _ = _contact.lens_geometry(d, r1, r2)
+    w, _ = _contact._cap_angle(d, r1, r2, th1, th2, th1 + th2)
+    return w
+
+
+def redistribution_angle(d, r1, r2):
+    """(w, capped) of the angle solve from a cold start; (0, False) without overlap and the
+    sentinel (0, True) when one circle lies inside the other (no lens tip)."""
+    if d >= r1 + r2:
+        return 0.0, False
+    if d <= abs(r1 - r2):
+        return 0.0, True
+    _, _, capped, w, _ = _contact._raw_contact(d, r1, r2, -1.0)
+    return w, capped
+
+
+def raw_contact_length(d, r1, r2):
+    """(lc, dlc/dd, capped) of the equal-angle construction before the envelope, cold start."""
+    lc, dlc, capped, _, _ = _contact._raw_contact(d, r1, r2, -1.0)
+    return lc, dlc, capped
+
+
+def binder_contact_cached(d, r1, r2, d_peak, lc_peak):
+    """(lc, dlc/dd, capped) after the envelope, cold start, with the pair's envelope peak given."""
+    lc, dlc, capped, _, _ = _contact.binder_contact_warm(d, r1, r2, d_peak, lc_peak, -1.0)
+    return lc, dlc, capped
+
+
+def binder_contact(d, r1, r2):
+    """(lc, dlc/dd, capped) after the envelope, cold start, the peak searched for as needed."""
+    return binder_contact_cached(d, r1, r2, -1.0, 0.0)
+
+
+def binder_contact_length(d, r1, r2):
+    """The contact length ``lc`` [mm] of ``binder_contact``."""
+    return binder_contact(d, r1, r2)[0]
+
+
+def contact_lengths(d_mm, r1_mm, r2_mm):
+    """``binder_contact`` over arrays (broadcast): (lc, capped), a Python loop.
+
+    Radii must be positive and finite, distances finite and non-negative (ValueError otherwise).
+    """
+    d, r1, r2 = np.broadcast_arrays(
+        np.asarray(d_mm, dtype=np.float64),
+        np.asarray(r1_mm, dtype=np.float64),
+        np.asarray(r2_mm, dtype=np.float64),
+    )
+    if np.any(~(r1 > 0.0)) or np.any(~(r2 > 0.0)):
+        raise ValueError("contact_lengths: radii must be positive and finite")
+    if np.any(~(d >= 0.0)) or not np.all(np.isfinite(d)):
+        raise ValueError("contact_lengths: distances must be finite and non-negative")
+    lc = np.empty(d.shape)
+    capped = np.empty(d.shape, dtype=np.bool_)
+    for k in np.ndindex(d.shape):
+        lc[k], _, capped[k] = binder_contact(float(d[k]), float(r1[k]), float(r2[k]))
+    return lc, capped

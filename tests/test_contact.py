@@ -30,7 +30,7 @@ def _distance(r1, r2, f):
 def test_lens_area_matches_quadrature(r1, r2, f):
     d = _distance(r1, r2, f)
     # quad is asked for 1e-12 relative; the kernel is closed-form, so 1e-9 leaves a wide margin
-    assert c.lens_area(d, r1, r2) == pytest.approx(nv.naive_lens_area(d, r1, r2), rel=1e-9)
+    assert nv.lens_area(d, r1, r2) == pytest.approx(nv.naive_lens_area(d, r1, r2), rel=1e-9)
 
 
 @settings(max_examples=30, deadline=None)
@@ -38,10 +38,10 @@ def test_lens_area_matches_quadrature(r1, r2, f):
 @example(r1=1.0, r2=1.0, f=0.05, u=1.0)
 def test_cusp_area_matches_region_outside_both_disks(r1, r2, f, u):
     d = _distance(r1, r2, f)
-    w = u * c.redistribution_cap(d, r1, r2)
+    w = u * nv.redistribution_cap(d, r1, r2)
     expected = nv.naive_cusp_area(d, r1, r2, w)
     # naive quad at 1e-11 relative; 1e-8 covers it and the rounding of a small difference
-    assert c.cusp_area(w, d, r1, r2) == pytest.approx(expected, rel=1e-8, abs=1e-14)
+    assert nv.cusp_area(w, d, r1, r2) == pytest.approx(expected, rel=1e-8, abs=1e-14)
 
 
 @settings(max_examples=30, deadline=None)
@@ -49,15 +49,15 @@ def test_cusp_area_matches_region_outside_both_disks(r1, r2, f, u):
 def test_cap_matches_naive_tangency(r1, r2, f):
     d = _distance(r1, r2, f)
     # brentq at rtol 1e-14 on a condition linear in w near the root
-    assert c.redistribution_cap(d, r1, r2) == pytest.approx(nv.naive_cap(d, r1, r2), rel=1e-9)
+    assert nv.redistribution_cap(d, r1, r2) == pytest.approx(nv.naive_cap(d, r1, r2), rel=1e-9)
 
 
 @pytest.mark.parametrize("r1, r2, f", [(1.0, 1.0, 0.1), (1.6, 1.0, 0.1), (3.0, 1.0, 0.05)])
 def test_cusp_formula_is_invalid_beyond_the_cap(r1, r2, f):
     """Past w_max the straight edge cuts a disk: G(w) no longer is the area outside both."""
     d = _distance(r1, r2, f)
-    w = 1.3 * c.redistribution_cap(d, r1, r2)
-    g = c.cusp_area(w, d, r1, r2)
+    w = 1.3 * nv.redistribution_cap(d, r1, r2)
+    g = nv.cusp_area(w, d, r1, r2)
     assert abs(g - nv.naive_cusp_area(d, r1, r2, w)) > 1e-3 * g
 
 
@@ -67,15 +67,15 @@ def test_cusp_formula_is_invalid_beyond_the_cap(r1, r2, f):
 def test_redistributed_area_equals_lens_area(r1, r2, f):
     """A2 = A1 (Fig. 10): half the lens into each cusp, unless the cap binds."""
     d = _distance(r1, r2, f)
-    w, capped = c.redistribution_angle(d, r1, r2)
-    a1 = c.lens_area(d, r1, r2)
+    w, capped = nv.redistribution_angle(d, r1, r2)
+    a1 = nv.lens_area(d, r1, r2)
     if capped:
-        assert w == pytest.approx(c.redistribution_cap(d, r1, r2), rel=1e-12)
-        assert 2.0 * c.cusp_area(w, d, r1, r2) < a1
+        assert w == pytest.approx(nv.redistribution_cap(d, r1, r2), rel=1e-12)
+        assert 2.0 * nv.cusp_area(w, d, r1, r2) < a1
     else:
         # the solve stops at 1e-12 relative in w; G ~ w^2..w^3 so 1e-10 in area
-        assert 2.0 * c.cusp_area(w, d, r1, r2) == pytest.approx(a1, rel=1e-10)
-        m_i, m_j = c.tangency_margins(w, d, r1, r2)
+        assert 2.0 * nv.cusp_area(w, d, r1, r2) == pytest.approx(a1, rel=1e-10)
+        m_i, m_j = nv.tangency_margins(w, d, r1, r2)
         assert m_i >= 0.0 and m_j >= 0.0
 
 
@@ -83,11 +83,11 @@ def test_redistributed_area_equals_lens_area(r1, r2, f):
                                        (3.0, 1.0, 0.05), (10.0, 1.0, 0.05)])
 def test_redistribution_matches_naive_solve(r1, r2, f):
     d = (r1 + r2) * (1.0 - f)
-    w, capped = c.redistribution_angle(d, r1, r2)
+    w, capped = nv.redistribution_angle(d, r1, r2)
     w_naive, capped_naive = nv.naive_redistribution_angle(d, r1, r2)
     assert capped == capped_naive
     assert w == pytest.approx(w_naive, rel=1e-9)  # brentq rtol 1e-13 over quad at 1e-11
-    lc, _, _ = c.raw_contact_length(d, r1, r2)
+    lc, _, _ = nv.raw_contact_length(d, r1, r2)
     assert lc == pytest.approx(nv.naive_raw_contact_length(d, r1, r2), rel=1e-9)
 
 
@@ -101,7 +101,7 @@ def test_tiny_overlap_lens_matches_asymptote():
         rstar = r1 * r2 / (r1 + r2)
         assert h == pytest.approx(math.sqrt(2.0 * rstar * delta), rel=10 * delta)
         # plain th - sin th cos th would lose ~1e-16 / th^2 ~ 1e-4 here; the series keeps 1e-9
-        assert c.lens_area(d, r1, r2) == pytest.approx(4.0 / 3.0 * h * delta, rel=1e-9 + 10 * delta)
+        assert nv.lens_area(d, r1, r2) == pytest.approx(4.0 / 3.0 * h * delta, rel=1e-9 + 10 * delta)
 
 
 def test_equal_disks_tiny_overlap_contact_is_sqrt3_chord():
@@ -114,7 +114,7 @@ def test_equal_disks_tiny_overlap_contact_is_sqrt3_chord():
         d = 2 * r - nominal
         delta = 2 * r - d
         _, _, h, _ = c.lens_geometry(d, r, r)
-        lc = c.binder_contact_length(d, r, r)
+        lc = nv.binder_contact_length(d, r, r)
         assert lc / (2 * h) == pytest.approx(math.sqrt(3.0), rel=1e-8 + delta / r)
 
 
@@ -123,24 +123,24 @@ def test_equal_disks_cap_is_common_tangent():
     tangent y = R and lc = 2R (cusp capacity d R - pi R^2 / 2 + A1/2 >= A1/2)."""
     r = 1.3
     d0 = math.pi * r / 2
-    assert not c.redistribution_angle(d0 * (1 + 1e-6), r, r)[1]
-    assert c.redistribution_angle(d0 * (1 - 1e-6), r, r)[1]
+    assert not nv.redistribution_angle(d0 * (1 + 1e-6), r, r)[1]
+    assert nv.redistribution_angle(d0 * (1 - 1e-6), r, r)[1]
     for d in (d0 * 0.999, 1.5, 0.5, 1e-3, 0.0):
-        assert c.binder_contact_length(d, r, r) == pytest.approx(2 * r, rel=1e-12)
+        assert nv.binder_contact_length(d, r, r) == pytest.approx(2 * r, rel=1e-12)
     th, _, _, _ = c.lens_geometry(1.5, r, r)
-    assert th + c.redistribution_cap(1.5, r, r) == pytest.approx(math.pi / 2, rel=1e-12)
+    assert th + nv.redistribution_cap(1.5, r, r) == pytest.approx(math.pi / 2, rel=1e-12)
 
 
 def test_no_overlap_and_containment():
-    assert c.lens_area(3.0, 1.0, 2.0) == 0.0
-    assert c.binder_contact_length(3.0, 1.0, 2.0) == 0.0
-    assert c.binder_contact_length(5.0, 1.0, 2.0) == 0.0
-    assert c.redistribution_angle(3.0, 1.0, 2.0) == (0.0, False)
+    assert nv.lens_area(3.0, 1.0, 2.0) == 0.0
+    assert nv.binder_contact_length(3.0, 1.0, 2.0) == 0.0
+    assert nv.binder_contact_length(5.0, 1.0, 2.0) == 0.0
+    assert nv.redistribution_angle(3.0, 1.0, 2.0) == (0.0, False)
     # one inside the other: sentinel angle, lens = small disk, lc = its value at internal tangency
-    assert c.lens_area(0.5, 1.0, 2.0) == pytest.approx(math.pi)
-    assert c.redistribution_angle(0.5, 1.0, 2.0) == (0.0, True)
-    inside = c.binder_contact_length(0.5, 1.0, 2.0)
-    at_tangency = c.binder_contact_length(1.0 + 1e-7, 1.0, 2.0)
+    assert nv.lens_area(0.5, 1.0, 2.0) == pytest.approx(math.pi)
+    assert nv.redistribution_angle(0.5, 1.0, 2.0) == (0.0, True)
+    inside = nv.binder_contact_length(0.5, 1.0, 2.0)
+    at_tangency = nv.binder_contact_length(1.0 + 1e-7, 1.0, 2.0)
     assert np.isfinite(inside) and inside > 0
     assert inside == pytest.approx(at_tangency, rel=1e-6)  # envelope is flat there
 
@@ -151,13 +151,13 @@ def test_contact_length_monotone_and_continuous(r1, r2):
     """lc never shrinks under more overlap and has no jumps, down to full containment."""
     rs = r1 + r2
     d = np.linspace(0.0, rs * 0.999, 1500)
-    lc, capped = c.contact_lengths(d, r1, r2)
+    lc, capped = nv.contact_lengths(d, r1, r2)
     step = d[1] - d[0]
     assert np.all(np.isfinite(lc))
     # at the cap onset the capped and uncapped branches meet only to the solve tolerance (w to
     # 1e-12 relative, the capped/uncapped test at 1e-11 in area): allow 1e-10 of rs
     assert np.all(np.diff(lc) <= 1e-10 * rs)
-    slopes = np.array([abs(c.binder_contact(x, r1, r2)[1]) for x in d])
+    slopes = np.array([abs(nv.binder_contact(x, r1, r2)[1]) for x in d])
     # a jump would exceed what the local slope allows over one step (factor 3 for curvature)
     # (plus the 1e-10 rs solve noise of the envelope value, as above)
     bound = 3.0 * step * np.maximum(slopes[1:], slopes[:-1]) + 1e-10 * rs
@@ -169,7 +169,7 @@ def test_raw_slope_changes_sign_once(r1, r2):
     """The envelope assumes one stationary point of the raw curve (docs/model-contact.md)."""
     lo = abs(r1 - r2)
     d = np.linspace(lo + 1e-6 * (r1 + r2), (r1 + r2) * 0.999, 800)
-    s = np.array([c.raw_contact_length(x, r1, r2)[1] for x in d])
+    s = np.array([nv.raw_contact_length(x, r1, r2)[1] for x in d])
     flat = 1e-9 * (r1 + r2)
     sign = np.where(s > flat, 1, -1)
     assert np.count_nonzero(np.diff(sign)) <= 1
@@ -179,11 +179,11 @@ def test_raw_slope_changes_sign_once(r1, r2):
 @given(r1=radius, r2=radius, f=st.floats(1e-3, 0.999))
 def test_contact_derivatives_match_finite_differences(r1, r2, f):
     d = _distance(r1, r2, f)
-    lc, dlc, _ = c.binder_contact(d, r1, r2)
+    lc, dlc, _ = nv.binder_contact(d, r1, r2)
     area, darea = c.effective_binder_area(d, r1, r2)
     e = 1e-6 * min(d, r1 + r2 - d)
-    lp, _, cp = c.binder_contact(d + e, r1, r2)
-    lm, _, cm = c.binder_contact(d - e, r1, r2)
+    lp, _, cp = nv.binder_contact(d + e, r1, r2)
+    lm, _, cm = nv.binder_contact(d - e, r1, r2)
     if cp != cm:
         return  # the cap switches inside the stencil: a kink, no derivative to compare
     fd = (lp - lm) / (2 * e)
@@ -200,20 +200,20 @@ def test_large_size_ratio_caps_at_once():
     """20 : 1 (design.md robustness): with one angle for both disks the cap binds at any overlap."""
     for f in (1e-6, 1e-3, 0.05):
         d = 21.0 * (1 - f)
-        assert c.redistribution_angle(d, 20.0, 1.0)[1]
-        assert c.binder_contact_length(d, 20.0, 1.0) > 0.0
+        assert nv.redistribution_angle(d, 20.0, 1.0)[1]
+        assert nv.binder_contact_length(d, 20.0, 1.0) > 0.0
 
 
 def test_contact_lengths_wrapper():
     d = np.array([[1.5, 1.9], [2.0, 2.6]])
-    lc, capped = c.contact_lengths(d, 1.0, 1.0)
+    lc, capped = nv.contact_lengths(d, 1.0, 1.0)
     assert lc.shape == (2, 2) and capped.dtype == np.bool_
     for k in np.ndindex(d.shape):
-        assert lc[k] == c.binder_contact_length(d[k], 1.0, 1.0)
+        assert lc[k] == nv.binder_contact_length(d[k], 1.0, 1.0)
     with pytest.raises(ValueError):
-        c.contact_lengths([1.0], [-1.0], [1.0])
+        nv.contact_lengths([1.0], [-1.0], [1.0])
     with pytest.raises(ValueError):
-        c.contact_lengths([np.nan], [1.0], [1.0])
+        nv.contact_lengths([np.nan], [1.0], [1.0])
 
 
 @pytest.mark.parametrize("r1,r2", [(1.25, 1.25), (2.0, 1.25), (3.0, 1.0), (5.2, 4.095), (20.0, 1.0)])
@@ -223,12 +223,10 @@ def test_cached_envelope_equals_the_search(r1, r2):
     Both evaluate the same construction; below the peak the cached one returns the stored peak
     (found by the same search), so agreement is to round-off of that search (1e-12 relative).
     """
-    from kernels.contact import binder_contact, binder_contact_cached, envelope_peak
-
-    d_p, lc_p = envelope_peak(r1, r2)
+    d_p, lc_p = c.envelope_peak(r1, r2)
     for d in np.linspace(0.0, (r1 + r2) * 1.01, 301)[1:]:
-        ref = binder_contact(d, r1, r2)
-        got = binder_contact_cached(d, r1, r2, d_p, lc_p)
+        ref = nv.binder_contact(d, r1, r2)
+        got = nv.binder_contact_cached(d, r1, r2, d_p, lc_p)
         assert got[0] == pytest.approx(ref[0], rel=1e-12, abs=1e-15)
         assert got[1] == pytest.approx(ref[1], rel=1e-9, abs=1e-12)
 
@@ -246,7 +244,7 @@ _DLC_RTOL = 1e-9
 
 def _at_cap_onset(d, r1, r2):
     """True where the capped flag flips within 1e-9 relative of d (both flags are then right)."""
-    return c.binder_contact(d * (1 - 1e-9), r1, r2)[2] != c.binder_contact(d * (1 + 1e-9), r1, r2)[2]
+    return nv.binder_contact(d * (1 - 1e-9), r1, r2)[2] != nv.binder_contact(d * (1 + 1e-9), r1, r2)[2]
 
 
 def _assert_same(got, ref, d, r1, r2):
@@ -279,7 +277,7 @@ def test_warm_start_gives_the_cold_result(r1, r2, f, kind, rel, sign):
     d_p, lc_p = c.envelope_peak(r1, r2)
     for peak in ((d_p, lc_p), (-1.0, 0.0)):  # with the pair's peak and searching for it
         ref = c.binder_contact_warm(d, r1, r2, *peak, -1.0)
-        assert ref[:3] == c.binder_contact_cached(d, r1, r2, *peak)
+        assert ref[:3] == nv.binder_contact_cached(d, r1, r2, *peak)
         w0 = ref[3] if ref[3] > 0 else 0.5
         if kind == "exact":
             guess = w0
@@ -290,7 +288,7 @@ def test_warm_start_gives_the_cold_result(r1, r2, f, kind, rel, sign):
         elif kind == "huge":
             guess = 1e6
         elif kind == "past cap":
-            guess = 1.5 * c.redistribution_cap(d, r1, r2) if lo < d < rs else 2.0
+            guess = 1.5 * nv.redistribution_cap(d, r1, r2) if lo < d < rs else 2.0
         elif kind == "nan":
             guess = math.nan
         else:
@@ -383,15 +381,15 @@ def test_angle_pieces_derivatives_match_finite_differences():
     """G, the margins and their first and second w-derivatives (the stopping rule relies on
     f''/(2 f')): central differences at step 1e-5 are accurate to ~1e-9 relative here."""
     for d, r1, r2 in ((7.5, 5.2, 4.095), (1.5, 1.3, 1.3), (20.5, 20.0, 1.0)):
-        s1, c1, s2, c2, ss, cs = c._frame(d, r1, r2)[5:]
+        s1, c1, s2, c2, ss, cs = c._frame(d, r1, r2)[5:11]
 
         def pieces(w, s1=s1, c1=c1, s2=s2, c2=c2, ss=ss, cs=cs, d=d, r1=r1, r2=r2):
             return c._pieces(w, math.sin(w / 2), math.cos(w / 2), d, r1, r2, s1, c1, s2, c2, ss, cs)
 
-        w, e = 0.3 * c.redistribution_cap(d, r1, r2), 1e-5
+        w, e = 0.3 * nv.redistribution_cap(d, r1, r2), 1e-5
         p, pp, pm = pieces(w), pieces(w + e), pieces(w - e)
-        assert p[0] == pytest.approx(c.cusp_area(w, d, r1, r2), rel=1e-12)
-        assert (p[3], p[6]) == pytest.approx(c.tangency_margins(w, d, r1, r2), rel=1e-12)
+        assert p[0] == pytest.approx(nv.cusp_area(w, d, r1, r2), rel=1e-12)
+        assert (p[3], p[6]) == pytest.approx(nv.tangency_margins(w, d, r1, r2), rel=1e-12)
         for i in (0, 3, 6):  # G, m_i, m_j
             scale = abs(p[i]) / w + abs(p[i + 1]) + abs(p[i + 2]) * w
             assert p[i + 1] == pytest.approx((pp[i] - pm[i]) / (2 * e), abs=1e-8 * scale)

@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kernels import contact as c
 from kernels import laws
 from tests import naive as nv
 
@@ -75,7 +74,7 @@ def test_tangent_matches_finite_difference(x, v, eta):
     n_m, _, t_m = force(d - e, d_start, eta=eta)
     if not (t == t_p == t_m):
         return  # a type switch inside the stencil: kink
-    if c.binder_contact(d - e, RP_I, RP_J)[2] != c.binder_contact(d + e, RP_I, RP_J)[2]:
+    if nv.binder_contact(d - e, RP_I, RP_J)[2] != nv.binder_contact(d + e, RP_I, RP_J)[2]:
         return  # the redistribution cap switches inside the stencil: kink
     # central difference: truncation O(e^2) relative, rounding 1e-16 |N| / e
     assert kt == pytest.approx((n_m - n_p) / (2 * e), rel=1e-5, abs=1e-9 * abs(n) / e)
@@ -89,8 +88,8 @@ def test_against_naive_law(x, eta):
     d = RS - x
     d_start = d + 2e-5
     n, _, t = force(d, d_start, eta=eta)
-    lc_env = c.binder_contact_length(d, RP_I, RP_J)
-    lc_raw, _, _ = c.raw_contact_length(d, RP_I, RP_J)
+    lc_env = nv.binder_contact_length(d, RP_I, RP_J)
+    lc_raw, _, _ = nv.raw_contact_length(d, RP_I, RP_J)
     lc = None if lc_env == lc_raw else lc_env  # naive geometry has no envelope: pass it in then
     n_naive, t_naive = nv.naive_bar_force(d, d_start, RC_I, RC_J, RP_I, RP_J, KS, E, eta, DT, KV,
                                           lc=lc)
