@@ -230,7 +230,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     )
     rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
     state = R.new_state()
-    failure = R.new_failure()
+    failure = R.new_failure(n, DIM)
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []
     tri = triangulate(pos[:, 0], pos[:, 1])
@@ -242,8 +242,24 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         for s in snap_ticks[0.0]:
             snapshots.append(_initial_snapshot(cfg, pos, rc, rp, tri, s))
 
-    def where(k: int) -> str:
-        return f"step {k} (compaction degree {k * dz / h0:.4%})"
+    def where(k: int, t: float | None = None) -> str:
+        """Step ``k``, and the compaction degree at its end (time ``t`` in ticks, default k)."""
+        return f"step {k} (compaction degree {(k if t is None else t) * dz / h0:.4%})"
+
+    def failed(message: str) -> SimulationError:
+        """The error with what the realization did up to the failure (docs/robustness.md): the
+        steps recorded so far and the particles and bars of the failing step."""
+        done = int(np.searchsorted(schedule.record_t, state.t[0], side="right"))
+        steps = _steps_frame(cfg, packing, rec[:done], dt, h0, width)
+        degree = float(failure.t[0]) * dz / h0 if np.isfinite(failure.t[0]) else float(state.t[0]) * dz / h0
+        snap = _snapshot(pos, rc, rp, lat.bars, int(failure.nbars[0]), degree, degree)
+        snap["ux_mm"] = np.nan
+        snap["uy_mm"] = np.nan
+        part = snap["kind"] == "particle"
+        snap.loc[part, "ux_mm"] = failure.u[:, 0]
+        snap.loc[part, "uy_mm"] = failure.u[:, 1]
+        taken = pd.concat(snapshots, ignore_index=True) if snapshots else None
+        return SimulationError(message, steps=steps, snapshot=snap, snapshots=taken, degree=degree)
 
     bar = None
     if progress:
@@ -260,7 +276,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             if bar is not None:
                 bar.update(step - bar.n)
             if not np.all(np.isfinite(pos)):
-                raise SimulationError(f"non-finite particle position after {where(step)}")
+                raise failed(f"non-finite particle position after {where(step, state.t[0])}")
             lat.last_step = step
             if code == S.REBUILD:
                 # Near-co-circular centres can make the Delaunay triangulation swap back and forth
@@ -297,12 +313,14 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 continue
             if code == S.DONE:
                 break
-            _raise_failure(code, failure, cfg, pos, rp, where)
+            raise failed(_failure_message(code, failure, cfg, pos, rp, where))
     finally:
         if bar is not None:
             bar.close()
 
-    _check_inside(pos, rp, width, h0 - n_steps * dz, scale)
+    outside = _outside(pos, rp, width, h0 - n_steps * dz, scale)
+    if outside:
+        raise failed(outside)
     steps = _steps_frame(cfg, packing, rec, dt, h0, width)
     summary = {
         "steps": int(n_steps),
@@ -324,14 +342,15 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     return CompactionResult(steps=steps, snapshots=snaps, summary=summary)
 
 
-def _raise_failure(code: int, failure: R.Failure, cfg: Config, pos, rp, where) -> None:
-    """Turn a failure code of the kernel into a SimulationError that names its cause."""
+def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where) -> str:
+    """What a failure code of the kernel means, naming its cause, the step and the degree."""
     c = cfg.compaction
     fail = int(failure.step[0])
+    at = where(fail, float(failure.t[0]))
     if code == S.SINGULAR:
         p, axis = int(failure.particle[0]), int(failure.axis[0])
-        raise SimulationError(
-            f"singular stiffness matrix (a mechanism) at {where(fail)}: particle {p} "
+        return (
+            f"singular stiffness matrix (a mechanism) at {at}: particle {p} "
             f"has no {'xyz'[axis]} "
             f"stiffness after {c.max_retriangulations} retriangulations with the bar "
             f"cut-off widened to {c.bar_cutoff * c.cutoff_growth**c.max_retriangulations:.3g}"
@@ -339,53 +358,55 @@ def _raise_failure(code: int, failure: R.Failure, cfg: Config, pos, rp, where) -
     if code == S.NO_CONVERGENCE:
         res, du = float(failure.residual[0]), float(failure.correction[0])
         if not np.isfinite(res):
-            raise SimulationError(
-                f"the Newton correction became non-finite at {where(fail)}: two particle "
+            return (
+                f"the Newton correction became non-finite at {at}: two particle "
                 f"centres coincide or a bar "
                 f"law returned NaN"
             )
-        raise SimulationError(
+        return (
             f"Newton-Raphson did not converge in {c.max_newton_iterations} iterations at "
-            f"{where(fail)}: relative out-of-balance force {res:.3g} "
+            f"{at}: relative out-of-balance force {res:.3g} "
             f"({'>' if res > c.tolerance else '<='} tolerance {c.tolerance:g}), last "
             f"relative correction {du:.3g} "
             f"({'>' if du > c.tolerance else '<='} tolerance {c.tolerance:g})"
         )
     if code == S.TOO_FAR:
         i = int(failure.particle[0])
-        raise SimulationError(
+        return (
             f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius "
-            f"in {where(fail)}: too far for the "
+            f"in {at}: too far for the "
             f"incremental lattice; the lattice is too soft to hold it (raise "
             f"materials.virtual_stiffness_N_per_mm) or the step too coarse (lower "
             f"compaction.dt_s)"
         )
     if code == S.COINCIDENT:
         i, j = int(failure.particle[0]), int(failure.other[0])
-        raise SimulationError(
-            f"particles {i} and {j} share one centre at {where(fail)} (x = {pos[i, 0]:.6g} mm, "
+        return (
+            f"particles {i} and {j} share one centre at {at} (x = {pos[i, 0]:.6g} mm, "
             f"y = {pos[i, 1]:.6g} mm): their cores "
             f"passed through each other, the bar between them has no direction"
         )
     if code == S.UNSETTLED:
-        raise SimulationError(
-            f"the wall verifications did not settle at {where(fail)}: a particle still crossed "
+        return (
+            f"the wall verifications did not settle at {at}: a particle still crossed "
             f"a wall after "
             f"{c.max_verification_loops} re-solves (compaction.max_verification_loops)"
         )
-    raise RuntimeError(f"run_steps returned an unknown code {code}")  # pragma: no cover
+    raise RuntimeError(f"run_steps returned an unknown code {code}")  # pragma: no cover - a bug
 
 
-def _check_inside(pos, rp, width, h, scale) -> None:
+def _outside(pos, rp, width, h, scale) -> str:
+    """A message naming the first particle outside the container, or ''."""
     x, y = pos[:, 0], pos[:, 1]
     tol = S.SUPPORT_RTOL * scale
     out = (x - rp < -tol) | (x + rp > width + tol) | (y - rp < -tol) | (y + rp > h + tol)
     if np.any(out):
         i = int(np.flatnonzero(out)[0])
-        raise SimulationError(
+        return (
             f"particle {i} left the container (x = {x[i]:.6g} mm, y = {y[i]:.6g} mm, "
             f"r = {rp[i]:.4g} mm; box {width:g} x {h:.6g} mm)"
         )
+    return ""
 
 
 def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFrame:

@@ -2,8 +2,24 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = ["SimulationError"]
 
 
 class SimulationError(RuntimeError):
-    """A realization could not be completed for a physical or numerical reason (named in the text)."""
+    """A realization could not be completed for a physical or numerical reason (named in the text).
+
+    Stage 2 hands over what it did up to the failure: ``steps`` (the rows of ``steps.parquet``
+    recorded so far), ``snapshot`` (the particles and bars of the failing step, with the increments
+    the step tried in ``ux_mm``, ``uy_mm``) and ``degree`` (the compaction degree the step was to
+    reach); each is None where the failure came before stage 2.
+    """
+
+    def __init__(self, message: str, *, steps: Any = None, snapshot: Any = None,
+                 snapshots: Any = None, degree: float | None = None):  # fmt: skip
+        super().__init__(message)
+        self.steps = steps
+        self.snapshot = snapshot
+        self.snapshots = snapshots  # the snapshots asked for and taken before the failure
+        self.degree = degree

@@ -9,7 +9,7 @@ reason in ``error``; only programming errors propagate.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -34,13 +34,16 @@ class RealizationResult:
         Rows of ``snapshots.parquet`` when ``output.snapshots_at`` or ``output.snapshot_every`` asks.
     particles : pandas.DataFrame or None
         The stage-1 packing (PARTICLES_COLUMNS).
+    failure : pandas.DataFrame or None
+        A realization that failed in stage 2: the particles and bars of the failing step (the
+        snapshot columns, and the increments it tried in ``ux_mm``, ``uy_mm``).
     """
 
     run: dict
     steps: pd.DataFrame
     snapshots: pd.DataFrame | None = None
     particles: pd.DataFrame | None = None
-    extra: dict = field(default_factory=dict)
+    failure: pd.DataFrame | None = None
 
 
 def make_rng(seed: int | np.random.SeedSequence) -> np.random.Generator:
@@ -84,6 +87,7 @@ def simulate_realization(
     steps = pd.DataFrame()
     snapshots = None
     particles = None
+    failure = None
     try:
         rng = make_rng(seed)
         packing = pack(cfg, rng)
@@ -97,6 +101,16 @@ def simulate_realization(
     except (SimulationError, ConfigError, FloatingPointError, np.linalg.LinAlgError) as exc:
         run["status"] = "failed"
         run["error"] = f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, SimulationError):
+            # what stage 2 did up to the failure: its steps, and the lattice of the failing step
+            if exc.steps is not None:
+                steps = exc.steps
+            failure = exc.snapshot
+            snapshots = exc.snapshots
+            run["failure_degree"] = exc.degree
+        if failure is not None:
+            failure.insert(0, "realization", int(realization))
+            failure.insert(0, "case", case)
     run["wall_s"] = time.perf_counter() - t0
     if len(steps):
         steps.insert(0, "realization", int(realization))
@@ -104,4 +118,6 @@ def simulate_realization(
         if snapshots is not None and len(snapshots):
             snapshots.insert(0, "realization", int(realization))
             snapshots.insert(0, "case", case)
-    return RealizationResult(run=run, steps=steps, snapshots=snapshots, particles=particles)
+    return RealizationResult(
+        run=run, steps=steps, snapshots=snapshots, particles=particles, failure=failure
+    )

@@ -85,6 +85,7 @@ TABLE_FILES = (
     "runs.parquet",
     "steps.parquet",
     "snapshots.parquet",
+    "failures.parquet",
     "summary.parquet",
     "config.toml",
 )
@@ -104,7 +105,12 @@ _RUN_TYPES = {
     "max_residual": pa.float64(),
     "max_core_overlap_mm": pa.float64(),
     "retriangulations": pa.int64(),
+    "failure_degree": pa.float64(),
+    "failure_snapshot": pa.string(),
 }
+
+# the lattices of the failing steps of failed realizations (one table for the run)
+FAILURES_FILE = TABLE_FILES[3]
 
 _EMPTY_STEPS_TYPES = {"case": pa.string(), "realization": pa.int64(), "step": pa.int64()}
 
@@ -205,6 +211,10 @@ def _snapshots_part(out_dir: Path, task: Task) -> Path:
     return _part_stem(out_dir, task).with_suffix(".snapshots.parquet")
 
 
+def _failure_part(out_dir: Path, task: Task) -> Path:
+    return _part_stem(out_dir, task).with_suffix(".failure.parquet")
+
+
 def _run_table(run: dict[str, Any]) -> pa.Table:
     arrays, names = [], []
     for key in [*RUNS_COLUMNS, *[k for k in run if k not in RUNS_COLUMNS]]:
@@ -236,7 +246,13 @@ def _write_part(out_dir: Path, task: Task, result: RealizationResult) -> None:
         io.write_table(_snapshots_part(out_dir, task), _ordered(snaps, SNAPSHOT_COLUMNS))
     else:
         _snapshots_part(out_dir, task).unlink(missing_ok=True)
-    io.write_table(_run_part(out_dir, task), _run_table(result.run))
+    run = dict(result.run)
+    if result.failure is not None and len(result.failure):
+        io.write_table(_failure_part(out_dir, task), _ordered(result.failure, SNAPSHOT_COLUMNS))
+        run["failure_snapshot"] = FAILURES_FILE  # where the failing lattice is
+    else:
+        _failure_part(out_dir, task).unlink(missing_ok=True)
+    io.write_table(_run_part(out_dir, task), _run_table(run))
 
 
 def _failed_result(task: Task, error: str, wall_s: float) -> RealizationResult:
@@ -535,6 +551,12 @@ def consolidate(
         io.write_stream(out_dir / "snapshots.parquet", _stream_parts(snap_paths), snap_schema, meta)
     else:
         (out_dir / "snapshots.parquet").unlink(missing_ok=True)
+    fail_paths = [p for t in tasks if (p := _failure_part(out_dir, t)).exists()]
+    fail_schema = _frame_schema(fail_paths, SNAPSHOT_COLUMNS)
+    if fail_schema is not None:
+        io.write_stream(out_dir / FAILURES_FILE, _stream_parts(fail_paths), fail_schema, meta)
+    else:
+        (out_dir / FAILURES_FILE).unlink(missing_ok=True)
 
     summary = reduce_steps(
         steps_path,

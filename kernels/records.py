@@ -182,11 +182,14 @@ class Failure(NamedTuple):
     """Why the loop stopped early: one field per meaning (-1 / NaN where it does not apply)."""
 
     step: np.ndarray  # the step that failed
+    t: np.ndarray  # the time [ticks] the failed step was to reach
     particle: np.ndarray  # the particle concerned (TOO_FAR, SINGULAR, COINCIDENT)
     other: np.ndarray  # the second particle (COINCIDENT)
     axis: np.ndarray  # the axis without stiffness (SINGULAR)
     residual: np.ndarray  # relative out-of-balance force (NO_CONVERGENCE)
     correction: np.ndarray  # relative correction (NO_CONVERGENCE)
+    u: np.ndarray  # (n, D) the failed step's last increments [mm] (NaN before one is tried)
+    nbars: np.ndarray  # the bars of the failed step (Bars holds them)
 
 
 def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float) -> Walls:
@@ -263,12 +266,15 @@ def new_state() -> State:
     )  # fmt: skip
 
 
-def new_failure() -> Failure:
+def new_failure(n: int, dim: int) -> Failure:
     return Failure(
         step=np.full(1, -1, np.int64),
+        t=np.full(1, np.nan),
         particle=np.full(1, -1, np.int64),
         other=np.full(1, -1, np.int64),
         axis=np.full(1, -1, np.int64),
         residual=np.full(1, np.nan),
         correction=np.full(1, np.nan),
+        u=np.full((n, dim), np.nan),
+        nbars=np.zeros(1, np.int64),
     )

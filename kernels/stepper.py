@@ -323,6 +323,23 @@ def _count_bars(bars, nb, particles, out):
 
 
 @njit(cache=True)
+def _copy_2d(dst, src):
+    """``dst[:] = src`` for (n, D) arrays, as a loop (compiles in a fraction of the slice copy)."""
+    for i in range(src.shape[0]):
+        for a in range(src.shape[1]):
+            dst[i, a] = src[i, a]
+
+
+@njit(cache=True)
+def _record_failure(failure, step, t, u, nb):
+    """The step, time, increments and bar count of a failed step (the rest is per code)."""
+    failure.step[0] = step
+    failure.t[0] = t
+    _copy_2d(failure.u, u)
+    failure.nbars[0] = nb
+
+
+@njit(cache=True)
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
     bars, work, failure, rec,
@@ -400,7 +417,7 @@ def run_steps(
                 x0[i, a] = pos[i, a]
         if step == 1:
             assign_supports(x0, rp, walls, t_old, t_new, stol, contacts)
-        saved_sup[:] = sup
+        _copy_2d(saved_sup, sup)
         cutoff = numerics.cutoff
         retries = 0
         it_step = 0
@@ -422,9 +439,9 @@ def run_steps(
                 if sep <= ctol:
                     failure.particle[0] = bi
                     failure.other[0] = bj
-                    failure.step[0] = step
+                    _record_failure(failure, step, t_new, u, nb)
                     return COINCIDENT
-            sup[:] = saved_sup
+            _copy_2d(sup, saved_sup)
             refresh_supports(x0, rp, walls, t_new, contacts)
             status = CONVERGED
             changes = 0
@@ -443,7 +460,7 @@ def run_steps(
                     # released for tension and caught crossing again): the first solution is the
                     # solution of this problem, already converged. Take it back instead of
                     # re-solving; the released particle keeps its support (released = 2).
-                    u[:] = u1
+                    _copy_2d(u, u1)
                     work.g[:] = g1
                     bars.force[:nb] = bn1[:nb]
                     bars.law[:nb] = bt1[:nb]
@@ -461,14 +478,14 @@ def run_steps(
                     it_step += its
                     if status == NEWTON_FAILED:
                         state.newton[0] += it_step
-                        failure.step[0] = step
+                        _record_failure(failure, step, t_new, u, nb)
                         failure.residual[0] = res
                         failure.correction[0] = drel
                         return NO_CONVERGENCE
                     if not have_first:
                         have_first = True
-                        u1[:] = u
-                        sup1[:] = sup
+                        _copy_2d(u1, u)
+                        _copy_2d(sup1, sup)
                         g1[:] = work.g
                         bn1[:nb] = bars.force[:nb]
                         bt1[:nb] = bars.law[:nb]
@@ -487,7 +504,7 @@ def run_steps(
                 if changes != 0:
                     # the last re-solve still left a particle through a wall: never accept it
                     state.newton[0] += it_step
-                    failure.step[0] = step
+                    _record_failure(failure, step, t_new, u, nb)
                     return UNSETTLED
                 break
             # section 2.2.3: a singular matrix (mechanism) -> retriangulate with a larger cut-off
@@ -500,7 +517,7 @@ def run_steps(
                     if lattice.perm[i] == row // dim:
                         failure.particle[0] = i
                 failure.axis[0] = row % dim
-                failure.step[0] = step
+                _record_failure(failure, step, t_new, u, nb)
                 state.newton[0] += it_step
                 return SINGULAR
             cutoff *= numerics.cutoff_growth
@@ -515,7 +532,7 @@ def run_steps(
                 s += u[i, a] * u[i, a]
             if s > (MAX_MOVE * rp[i]) ** 2:
                 failure.particle[0] = i
-                failure.step[0] = step
+                _record_failure(failure, step, t_new, u, nb)
                 return TOO_FAR
         # score the predictor candidates on this step's free increments, then add it to the history
         for k in range(N_PRED_KINDS):

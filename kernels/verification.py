@@ -20,13 +20,13 @@ from numba import njit
 from kernels.records import NO_WALL
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def wall_offset(walls, w, t):
     """The offset of wall ``w`` at time ``t`` [ticks]."""
     return walls.offset[w] + walls.rate[w] * t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _touches(c, r, sign, offset, tol):
     """The rim of a disk (centre coordinate ``c``, radius ``r``) within ``tol`` of the plane."""
     if sign > 0.0:
@@ -34,7 +34,7 @@ def _touches(c, r, sign, offset, tol):
     return c + r >= -offset - tol
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _crossed(c, r, sign, offset, tol):
     """The rim passed the plane by more than ``tol``."""
     if sign > 0.0:
@@ -42,7 +42,7 @@ def _crossed(c, r, sign, offset, tol):
     return c + r > -offset + tol
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _on_wall(c, r, sign, offset):
     """The increment of ``c`` that puts the rim on the plane."""
     if sign > 0.0:
@@ -50,7 +50,7 @@ def _on_wall(c, r, sign, offset):
     return -offset - r - c
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _distance(c, sign, offset):
     """Distance of the centre coordinate ``c`` from the plane (positive inside)."""
     if sign > 0.0:
@@ -263,7 +263,7 @@ def push_apart_core_overlaps(x, rc, rp, lo, hi, bar_i, bar_j, nbars, rtol):
     return worst
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _inside(c, r, lo, hi):
     """Clamp a centre coordinate to ``[lo + r, hi - r]`` (the middle if the box is narrower)."""
     if hi - lo <= 2.0 * r:

@@ -13,7 +13,7 @@ from ensemble.cli.options import config_argument, fail, load, set_option
 from ensemble.config import config_hash, config_to_toml
 from ensemble.io import atomic_write_text, write_table
 from ensemble.realization import simulate_realization
-from ensemble.runner import realization_seed
+from ensemble.runner import FAILURES_FILE, realization_seed
 from ensemble.tables import RUNS_COLUMNS
 
 
@@ -35,6 +35,8 @@ def command(
     The realization is number 0 of the ensemble that ``ensemble run`` would make with the same
     config and seed, so its tables are the same rows. Writes steps.parquet, runs.parquet (one row),
     snapshots.parquet (when output.snapshots_at or output.snapshot_every asks), particles.parquet and config.toml.
+    A realization that fails keeps its steps up to the failure and writes failures.parquet: the
+    particles and bars of the failing step (``ensemble plot`` draws it).
     """
     cfg = load(config, overrides, **{"ensemble.seed": seed})
     if cfg.sweep:
@@ -57,8 +59,12 @@ def command(
         "seeds": {"seed": cfg.ensemble.seed, "realization": 0, "realization_seed": seed_used},
     }
     run = dict(result.run)
-    columns = RUNS_COLUMNS + [k for k in run if k not in RUNS_COLUMNS]
     import pandas as pd
+
+    if result.failure is not None and len(result.failure):
+        write_table(out / FAILURES_FILE, result.failure, meta)
+        run["failure_snapshot"] = FAILURES_FILE
+    columns = RUNS_COLUMNS + [k for k in run if k not in RUNS_COLUMNS]
 
     write_table(out / "runs.parquet", pd.DataFrame([run], columns=columns), meta)
     if len(result.steps):
