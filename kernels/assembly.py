@@ -96,9 +96,6 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
     dim = x0.shape[1]
     ndof = dim * n
     kv = materials.kv
-    rc = particles.rc
-    rp = particles.rp
-    pcls = particles.pcls
     for r in range(ndof):
         g[r] = 0.0
     if with_k:
@@ -114,6 +111,121 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
                 g[p + a] -= kv * u[i, a]
                 if with_k:
                     ab[p + a, hb] += kv
+    if dim != 2:
+        _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g)
+        return
+    # the planar lattice, written out with the records' arrays as locals: the hot path of stage 2
+    bar_i = bars.i
+    bar_j = bars.j
+    bw = bars.w
+    bar_force = bars.force
+    bar_law = bars.law
+    bar_length = bars.length
+    rc = particles.rc
+    rp = particles.rp
+    pcls = particles.pcls
+    peak_d = particles.peak_d
+    peak_lc = particles.peak_lc
+    ks = materials.ks
+    E = materials.E
+    eta = materials.eta
+    for e in range(nbars):
+        i = bar_i[e]
+        j = bar_j[e]
+        dx = x0[j, 0] - x0[i, 0]
+        dy = x0[j, 1] - x0[i, 1]
+        d0 = (dx * dx + dy * dy) ** 0.5
+        nx = dx / d0
+        ny = dy / d0
+        d = d0 + nx * (u[j, 0] - u[i, 0]) + ny * (u[j, 1] - u[i, 1])
+        # start of the angle solve: first-order prediction from the bar's last evaluation
+        wg = predicted_angle(d, bw[e, 0], bw[e, 1], bw[e, 2])
+        ci = pcls[i]
+        cj = pcls[j]
+        if not frozen:
+            N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
+                                               kv, peak_d[ci, cj], peak_lc[ci, cj], wg)
+        else:
+            N, kt, typ, w, dw = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
+                                              kv, bar_law[e], peak_d[ci, cj], peak_lc[ci, cj], wg)
+        if w != KEEP_STATE:
+            bw[e, 0] = d
+            bw[e, 1] = w
+            bw[e, 2] = dw
+        bar_force[e] = N
+        bar_law[e] = typ
+        bar_length[e] = d
+        pi = 2 * perm[i]
+        pj = 2 * perm[j]
+        g[pi] -= N * nx
+        g[pi + 1] -= N * ny
+        g[pj] += N * nx
+        g[pj + 1] += N * ny
+        if not with_k:
+            continue
+        # A tensile Kelvin-Voigt stress on a widening contact area (a frozen contact opening
+        # within the step) makes the consistent tangent -(dsigma A + sigma dA/dd) negative, and
+        # K indefinite: the Cholesky would call it a mechanism. The matrix takes no less than the
+        # virtual spring; the forces in g stay exact, so the equilibrium is the same
+        # (docs/robustness.md).
+        if kt < kv:
+            kt = kv
+        kxx = kt * nx * nx
+        kxy = kt * nx * ny
+        kyy = kt * ny * ny
+        # diagonal blocks
+        ab[pi, hb] += kxx
+        ab[pi + 1, hb - 1] += kxy
+        ab[pi + 1, hb] += kyy
+        ab[pj, hb] += kxx
+        ab[pj + 1, hb - 1] += kxy
+        ab[pj + 1, hb] += kyy
+        # off-diagonal block -kt n n^T between i and j, stored in the lower triangle
+        lo = pi if pi > pj else pj
+        hi = pj if pi > pj else pi
+        ab[lo, hb - (lo - hi)] -= kxx
+        ab[lo, hb - (lo - hi - 1)] -= kxy
+        ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
+        ab[lo + 1, hb - (lo - hi)] -= kyy
+
+
+@njit(cache=True)
+def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen):
+    """The law of bar ``e`` at length ``d`` (start length ``d0``): ``(N, kt)``; keeps its state.
+
+    :func:`assemble` for other dimensions than 2 (the planar loop has it written out).
+    """
+    rc = particles.rc
+    rp = particles.rp
+    pcls = particles.pcls
+    bw = bars.w
+    ci = pcls[i]
+    cj = pcls[j]
+    wg = predicted_angle(d, bw[e, 0], bw[e, 1], bw[e, 2])
+    if not frozen:
+        N, kt, typ, w, dw = bar_force_warm(
+            d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks, materials.E, materials.eta, dt,
+            materials.kv, particles.peak_d[ci, cj], particles.peak_lc[ci, cj], wg,
+        )  # fmt: skip
+    else:
+        N, kt, typ, w, dw = _frozen_force(
+            d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks, materials.E, materials.eta, dt,
+            materials.kv, bars.law[e], particles.peak_d[ci, cj], particles.peak_lc[ci, cj], wg,
+        )  # fmt: skip
+    if w != KEEP_STATE:
+        bw[e, 0] = d
+        bw[e, 1] = w
+        bw[e, 2] = dw
+    bars.force[e] = N
+    bars.law[e] = typ
+    bars.length[e] = d
+    return N, (materials.kv if kt < materials.kv else kt)
+
+
+@njit(cache=True)
+def _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g):
+    """:func:`_bars_2d` for any dimension: D x D blocks ``kt n n^T`` (the same numbers for D = 2)."""
+    dim = x0.shape[1]
     nv = np.empty(dim)
     for e in range(nbars):
         i = bars.i[e]
@@ -127,26 +239,7 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
         for a in range(dim):
             nv[a] = nv[a] / d0
             d += nv[a] * (u[j, a] - u[i, a])
-        # start of the angle solve: first-order prediction from the bar's last evaluation
-        bw = bars.w
-        wg = predicted_angle(d, bw[e, 0], bw[e, 1], bw[e, 2])
-        d_peak = particles.peak_d[pcls[i], pcls[j]]
-        lc_peak = particles.peak_lc[pcls[i], pcls[j]]
-        if not frozen:
-            N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks,
-                                               materials.E, materials.eta, dt, kv, d_peak,
-                                               lc_peak, wg)
-        else:
-            N, kt, typ, w, dw = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks,
-                                              materials.E, materials.eta, dt, kv, bars.law[e],
-                                              d_peak, lc_peak, wg)
-        if w != KEEP_STATE:
-            bw[e, 0] = d
-            bw[e, 1] = w
-            bw[e, 2] = dw
-        bars.force[e] = N
-        bars.law[e] = typ
-        bars.length[e] = d
+        N, kt = _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen)
         pi = dim * perm[i]
         pj = dim * perm[j]
         for a in range(dim):
@@ -154,14 +247,7 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
             g[pj + a] += N * nv[a]
         if not with_k:
             continue
-        # A tensile Kelvin-Voigt stress on a widening contact area (a frozen contact opening
-        # within the step) makes the consistent tangent -(dsigma A + sigma dA/dd) negative, and
-        # K indefinite: the Cholesky would call it a mechanism. The matrix takes no less than the
-        # virtual spring; the forces in g stay exact, so the equilibrium is the same
-        # (docs/robustness.md).
-        if kt < kv:
-            kt = kv
-        # the D x D block kt n n^T: + on both diagonal blocks (lower triangle), - between i and j
+        # + on both diagonal blocks (lower triangle), - between i and j
         lo = pi if pi > pj else pj
         hi = pj if pi > pj else pi
         for a in range(dim):

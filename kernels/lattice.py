@@ -65,15 +65,13 @@ def delaunay_still_valid(pos, triangles, quads, hull, scale):
         longer locally Delaunay (beyond a relative tolerance of 1e-10, so that co-circular ties of
         regular packings do not force rebuilds).
     """
-    x = pos[:, 0]
-    y = pos[:, 1]
     tol_o = 1e-10 * scale * scale
     tol_c = 1e-10 * scale * scale * scale * scale
     for t in range(triangles.shape[0]):
         a = triangles[t, 0]
         b = triangles[t, 1]
         c = triangles[t, 2]
-        if orient2d(x[a], y[a], x[b], y[b], x[c], y[c]) < -tol_o:
+        if orient2d(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1]) < -tol_o:
             return False
     nh = hull.shape[0]
     if nh >= 3:
@@ -81,14 +79,14 @@ def delaunay_still_valid(pos, triangles, quads, hull, scale):
             p = hull[(k - 1) % nh]
             v = hull[k]
             q = hull[(k + 1) % nh]
-            if orient2d(x[p], y[p], x[v], y[v], x[q], y[q]) < -tol_o:
+            if orient2d(pos[p, 0], pos[p, 1], pos[v, 0], pos[v, 1], pos[q, 0], pos[q, 1]) < -tol_o:
                 return False
     for e in range(quads.shape[0]):
         a = quads[e, 0]
         b = quads[e, 1]
         c = quads[e, 2]
         d = quads[e, 3]
-        if incircle(x[a], y[a], x[b], y[b], x[c], y[c], x[d], y[d]) > tol_c:
+        if incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1], pos[d, 0], pos[d, 1]) > tol_c:
             return False
     return True
 

@@ -31,7 +31,7 @@ from kernels.verification import (
     refresh_supports,
     verify_supports,
     virtual_wall_bars,
-    wall_offset,
+    wall_offsets,
 )
 
 # return codes of run_steps (what Python does with each: ensemble.compaction.compact)
@@ -363,6 +363,9 @@ def run_steps(
     lo = np.empty(dim)
     hi = np.empty(dim)
     counts = np.zeros(4, np.int64)
+    n_walls = walls.axis.shape[0]
+    off_old = np.empty(n_walls)  # the walls at the start and the end of the step
+    off_new = np.empty(n_walls)
     edge_w = lattice.edge_w
     # the factor of the tangent is kept across iterations and steps of this call (kernels.records.Work)
     work.has_factor[0] = False
@@ -383,7 +386,6 @@ def run_steps(
     hist = predictor.hist
     stol = SUPPORT_RTOL * numerics.scale
     ctol = CROSS_RTOL * numerics.scale
-    n_walls = walls.axis.shape[0]
     nrec = schedule.record_t.shape[0]
     nstop = schedule.stop_t.shape[0]
     # position in the schedules: the first time after the last completed step
@@ -405,6 +407,8 @@ def run_steps(
             dt = t_next - t_old
         t_new = t_old + dt
         dt_s = dt * schedule.dt_s
+        wall_offsets(walls, t_old, off_old)
+        wall_offsets(walls, t_new, off_new)
         if lattice.always_rebuild and state.rebuilt[0] == 0:
             return REBUILD
         if state.rebuilt[0] == 0:
@@ -416,7 +420,7 @@ def run_steps(
             for a in range(dim):
                 x0[i, a] = pos[i, a]
         if step == 1:
-            assign_supports(x0, rp, walls, t_old, t_new, stol, contacts)
+            assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
         _copy_2d(saved_sup, sup)
         cutoff = numerics.cutoff
         retries = 0
@@ -442,7 +446,7 @@ def run_steps(
                     _record_failure(failure, step, t_new, u, nb)
                     return COINCIDENT
             _copy_2d(sup, saved_sup)
-            refresh_supports(x0, rp, walls, t_new, contacts)
+            refresh_supports(x0, rp, walls, off_new, contacts)
             status = CONVERGED
             changes = 0
             # predictor (docs/model.md): the candidate of _predict that foresaw the last step best
@@ -454,7 +458,7 @@ def run_steps(
             have_first = False
             its = 0
             for vl in range(numerics.max_verify + 1):
-                virtual_wall_bars(x0, rp, walls, t_old, cutoff, contacts)
+                virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts)
                 if have_first and _same_supports(sup, sup1):
                     # The verifications put back the supports of the first solve (a support
                     # released for tension and caught crossing again): the first solution is the
@@ -493,7 +497,7 @@ def run_steps(
                         res1 = res
                         fref1 = fref
                 changes = verify_supports(
-                    x0, u, rp, walls, t_new, work.g, lattice.perm, materials.wall_strength,
+                    x0, u, rp, walls, off_new, t_new, work.g, lattice.perm, materials.wall_strength,
                     numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, HOLD_TICKS,
                     HOLD_SHARE * fref,
                 )
@@ -563,7 +567,7 @@ def run_steps(
         if res > state.max_residual[0]:
             state.max_residual[0] = res
         state.last_residual[0] = res
-        box_bounds(walls, t_new, lo, hi)
+        box_bounds(walls, off_new, lo, hi)
         worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
                                          numerics.overlap_rtol)
         if worst > state.max_overlap[0]:
@@ -587,7 +591,7 @@ def run_steps(
             rec[rk, R_RETRI] = retries
             for w in range(n_walls):
                 rec[rk, R_WALLS + w] = contacts.reaction[w]
-                rec[rk, R_WALLS + n_walls + w] = wall_offset(walls, w, t_new)
+                rec[rk, R_WALLS + n_walls + w] = off_new[w]
             rk += 1
         if sk < nstop and schedule.stop_t[sk] <= t_new:
             return STOP

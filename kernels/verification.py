@@ -21,12 +21,13 @@ from kernels.records import NO_WALL
 
 
 @njit(cache=True)
-def wall_offset(walls, w, t):
-    """The offset of wall ``w`` at time ``t`` [ticks]."""
-    return walls.offset[w] + walls.rate[w] * t
+def wall_offsets(walls, t, out):
+    """The offset of every wall at time ``t`` [ticks], into ``out`` (the functions below take them)."""
+    for w in range(out.shape[0]):
+        out[w] = walls.offset[w] + walls.rate[w] * t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _touches(c, r, sign, offset, tol):
     """The rim of a disk (centre coordinate ``c``, radius ``r``) within ``tol`` of the plane."""
     if sign > 0.0:
@@ -34,7 +35,7 @@ def _touches(c, r, sign, offset, tol):
     return c + r >= -offset - tol
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _crossed(c, r, sign, offset, tol):
     """The rim passed the plane by more than ``tol``."""
     if sign > 0.0:
@@ -42,7 +43,7 @@ def _crossed(c, r, sign, offset, tol):
     return c + r > -offset + tol
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _on_wall(c, r, sign, offset):
     """The increment of ``c`` that puts the rim on the plane."""
     if sign > 0.0:
@@ -50,7 +51,7 @@ def _on_wall(c, r, sign, offset):
     return -offset - r - c
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _distance(c, sign, offset):
     """Distance of the centre coordinate ``c`` from the plane (positive inside)."""
     if sign > 0.0:
@@ -59,7 +60,7 @@ def _distance(c, sign, offset):
 
 
 @njit(cache=True)
-def assign_supports(x0, rp, walls, t_old, t_new, stol, contacts):
+def assign_supports(x0, rp, walls, off_old, off_new, stol, contacts):
     """Supports at the start of compaction: every particle whose rim touches a wall.
 
     Section 2.2.2: boundary conditions act on the nodes of the particles in contact with the
@@ -75,13 +76,13 @@ def assign_supports(x0, rp, walls, t_old, t_new, stol, contacts):
             a = walls.axis[w]
             if sup[i, a] != NO_WALL:
                 continue
-            if _touches(x0[i, a], rp[i], walls.sign[w], wall_offset(walls, w, t_old), stol):
+            if _touches(x0[i, a], rp[i], walls.sign[w], off_old[w], stol):
                 sup[i, a] = w
-                pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], wall_offset(walls, w, t_new))
+                pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
 
 
 @njit(cache=True)
-def refresh_supports(x0, rp, walls, t_new, contacts):
+def refresh_supports(x0, rp, walls, off_new, contacts):
     """Carry the supports of the last step into the next one and set their prescribed increments.
 
     Supports persist from step to step: a support released for tension stays released, and a new
@@ -95,11 +96,11 @@ def refresh_supports(x0, rp, walls, t_new, contacts):
             pre[i, a] = 0.0
             w = sup[i, a]
             if w != NO_WALL:
-                pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], wall_offset(walls, w, t_new))
+                pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
 
 
 @njit(cache=True)
-def virtual_wall_bars(x0, rp, walls, t_old, cutoff, contacts):
+def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
     """Virtual bars to the container walls (section 3.3 applied to the walls; docs/model.md).
 
     A wall acts on a particle as a mirror image of it would: a free degree of freedom whose centre
@@ -119,13 +120,13 @@ def virtual_wall_bars(x0, rp, walls, t_old, cutoff, contacts):
             a = walls.axis[w]
             if sup[i, a] != NO_WALL or vir[i, a] != NO_WALL:
                 continue
-            if _distance(x0[i, a], walls.sign[w], wall_offset(walls, w, t_old)) < lim:
+            if _distance(x0[i, a], walls.sign[w], off_old[w]) < lim:
                 vir[i, a] = w
 
 
 @njit(cache=True)
 def verify_supports(
-    x0, u, rp, walls, t_new, g, perm, strength, ftol, ctol, allow_release, contacts,
+    x0, u, rp, walls, off_new, t_new, g, perm, strength, ftol, ctol, allow_release, contacts,
     hold_ticks, hold_ftol,
 ):  # fmt: skip
     """Fig. 7a/b: release tensile supports, add supports where a particle crossed a wall.
@@ -169,9 +170,9 @@ def verify_supports(
             for w in range(walls.axis.shape[0]):
                 if walls.axis[w] != a:
                     continue
-                if _crossed(c, rp[i], walls.sign[w], wall_offset(walls, w, t_new), ctol):
+                if _crossed(c, rp[i], walls.sign[w], off_new[w], ctol):
                     sup[i, a] = w
-                    pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], wall_offset(walls, w, t_new))
+                    pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
                     changes += 1
                     if released[i] > 0:  # caught again after a release: keep it, hold it a while
                         released[i] = 2
@@ -211,14 +212,15 @@ def reactions(g, perm, contacts, u, kv, walls):
 
 
 @njit(cache=True)
-def box_bounds(walls, t, lo, hi):
-    """The extent of the container along each axis at time ``t`` (for :func:`push_apart_core_overlaps`)."""
+def box_bounds(walls, offsets, lo, hi):
+    """The extent of the container along each axis, its walls at ``offsets``
+    (for :func:`push_apart_core_overlaps`)."""
     for a in range(lo.shape[0]):
         lo[a] = -np.inf
         hi[a] = np.inf
     for w in range(walls.axis.shape[0]):
         a = walls.axis[w]
-        o = wall_offset(walls, w, t)
+        o = offsets[w]
         if walls.sign[w] > 0.0:
             lo[a] = o
         else:
@@ -263,7 +265,7 @@ def push_apart_core_overlaps(x, rc, rp, lo, hi, bar_i, bar_j, nbars, rtol):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inside(c, r, lo, hi):
     """Clamp a centre coordinate to ``[lo + r, hi - r]`` (the middle if the box is narrower)."""
     if hi - lo <= 2.0 * r:
