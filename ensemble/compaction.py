@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError
-from ensemble.errors import SimulationError
+from ensemble.errors import Jammed, SimulationError
 from ensemble.lattice import Triangulation, triangulate
 from ensemble.particles import Packing
 from ensemble.snapshots import snapshot_schedule
@@ -27,7 +27,7 @@ from kernels import records as R
 from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
-from kernels.laws import bar_force, geometric_types
+from kernels.laws import BAR_NONE, bar_force, geometric_types
 
 __all__ = [
     "CompactionResult",
@@ -187,6 +187,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     n_steps, dz, dt = step_schedule(cfg)
     kv = virtual_stiffness_used(cfg, rc, rp, dz, dt)
     scale = float(np.mean(rp))
+    bare = bool(np.all(rp <= rc))  # rigid cores with no binder: they may jam (Jammed)
     fext = np.zeros((n, DIM))
     if c.self_weight:
         fext[:, 1] = -particle_weights_N(cfg, rc, rp)
@@ -217,6 +218,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         overlap_rtol=float(c.core_overlap_tolerance),
         scale=scale,
         lscale=max(width, h0),
+        min_substep_ratio=float(c.min_substep_ratio),
+        min_bracing=float(c.min_bracing),
     )
     walls = R.box_walls(width, h0, dz)
     n_walls = len(walls.axis)
@@ -230,6 +233,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     )
     rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
     state = R.new_state()
+    state.dt[0] = schedule.dt
     failure = R.new_failure(n, DIM)
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []
@@ -313,7 +317,16 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 continue
             if code == S.DONE:
                 break
-            raise failed(_failure_message(code, failure, cfg, pos, rp, where))
+            if bare and _core_chain_spans(failure, lat.bars, contacts, rc):
+                err = failed("")
+                cause = _failure_message(code, failure, cfg, pos, rp, where, lat.bars, advice=False)
+                raise Jammed(
+                    "a chain of bare cores spans the sample from the piston to the floor, and the "
+                    f"compaction cannot go on: {cause}",
+                    steps=err.steps, snapshot=err.snapshot, snapshots=err.snapshots,
+                    degree=float(state.t[0]) * dz / h0,
+                )  # fmt: skip
+            raise failed(_failure_message(code, failure, cfg, pos, rp, where, lat.bars))
     finally:
         if bar is not None:
             bar.close()
@@ -334,6 +347,11 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         "assemblies": int(state.assemblies[0]),
         "factorisations": int(state.factorisations[0]),
         "verification_resolves": int(state.verify[0]),
+        "substeps": int(state.substeps[0]),
+        "cutbacks": int(state.cutbacks[0]),
+        "min_dt_s": float(state.min_dt[0] * dt),
+        "max_dt_s": float(state.max_dt[0] * dt),
+        "braced_bars": int(state.braced[0]),
         "dt_s": float(dt),
         "virtual_stiffness_used_N_per_mm": float(kv),
         "compaction_wall_s": time.perf_counter() - t0,
@@ -342,57 +360,108 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     return CompactionResult(steps=steps, snapshots=snaps, summary=summary)
 
 
-def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where) -> str:
-    """What a failure code of the kernel means, naming its cause, the step and the degree."""
+def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where, bars: R.Bars,
+                     advice: bool = True) -> str:  # fmt: skip
+    """What a failure code of the kernel means, naming its cause, the step and the degree, and
+    (with ``advice``) what would let the step through.
+
+    Every failure but COINCIDENT comes after the cut-back: the step was retried in halves down to
+    ``compaction.min_substep_ratio`` of ``compaction.dt_s``, so a smaller dt is not the advice.
+    """
     c = cfg.compaction
     fail = int(failure.step[0])
     at = where(fail, float(failure.t[0]))
+    floor = (
+        f"even in sub-steps down to {c.min_substep_ratio:g} x compaction.dt_s"
+        if c.min_substep_ratio < 1.0
+        else "with no cut-back (compaction.min_substep_ratio = 1)"
+    )
     if code == S.SINGULAR:
         p, axis = int(failure.particle[0]), int(failure.axis[0])
-        return (
-            f"singular stiffness matrix (a mechanism) at {at}: particle {p} "
-            f"has no {'xyz'[axis]} "
-            f"stiffness after {c.max_retriangulations} retriangulations with the bar "
+        text = (
+            f"singular stiffness matrix (a mechanism) at {at} {floor}: particle {p} has no "
+            f"{'xyz'[axis]} stiffness after {c.max_retriangulations} retriangulations with the bar "
             f"cut-off widened to {c.bar_cutoff * c.cutoff_growth**c.max_retriangulations:.3g}"
         )
-    if code == S.NO_CONVERGENCE:
+        hint = "raise compaction.max_retriangulations or compaction.bar_cutoff"
+    elif code == S.NO_CONVERGENCE:
         res, du = float(failure.residual[0]), float(failure.correction[0])
         if not np.isfinite(res):
             return (
-                f"the Newton correction became non-finite at {at}: two particle "
-                f"centres coincide or a bar "
-                f"law returned NaN"
+                f"the Newton correction became non-finite at {at}: two particle centres coincide "
+                f"or a bar law returned NaN"
             )
-        return (
-            f"Newton-Raphson did not converge in {c.max_newton_iterations} iterations at "
-            f"{at}: relative out-of-balance force {res:.3g} "
+        text = (
+            f"Newton-Raphson did not converge in {c.max_newton_iterations} iterations at {at} "
+            f"{floor}: relative out-of-balance force {res:.3g} "
             f"({'>' if res > c.tolerance else '<='} tolerance {c.tolerance:g}), last "
-            f"relative correction {du:.3g} "
-            f"({'>' if du > c.tolerance else '<='} tolerance {c.tolerance:g})"
+            f"relative correction {du:.3g} ({'>' if du > c.tolerance else '<='} tolerance "
+            f"{c.tolerance:g})"
         )
-    if code == S.TOO_FAR:
+        hint = "raise compaction.max_newton_iterations or lower compaction.min_substep_ratio"
+    elif code == S.TOO_FAR:
         i = int(failure.particle[0])
-        return (
-            f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius "
-            f"in {at}: too far for the "
-            f"incremental lattice; the lattice is too soft to hold it (raise "
-            f"materials.virtual_stiffness_N_per_mm) or the step too coarse (lower "
-            f"compaction.dt_s)"
+        nb = int(failure.nbars[0])
+        touching = (bars.i[:nb] == i) | (bars.j[:nb] == i)
+        contacts = int(np.sum(touching & (bars.law[:nb] != BAR_NONE)))
+        held = (
+            "it is held by virtual bars only (its contacts are open or in tension), which store "
+            "no load, so its motion does not shrink with the step"
+            if contacts == 0
+            else f"it has {contacts} contact bar{'s' if contacts > 1 else ''}, too soft to hold it"
         )
-    if code == S.COINCIDENT:
+        text = (
+            f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius in "
+            f"{at} {floor}, too far for the incremental lattice: {held}"
+        )
+        hint = (
+            "raise materials.virtual_stiffness_N_per_mm (stiffer virtual bars hold it)"
+            if contacts == 0
+            else "lower compaction.min_substep_ratio or compaction.dt_s (its motion shrinks with "
+            "the step)"
+        )
+    elif code == S.COINCIDENT:
         i, j = int(failure.particle[0]), int(failure.other[0])
         return (
             f"particles {i} and {j} share one centre at {at} (x = {pos[i, 0]:.6g} mm, "
-            f"y = {pos[i, 1]:.6g} mm): their cores "
-            f"passed through each other, the bar between them has no direction"
+            f"y = {pos[i, 1]:.6g} mm): their cores passed through each other, the bar between "
+            f"them has no direction"
         )
-    if code == S.UNSETTLED:
-        return (
-            f"the wall verifications did not settle at {at}: a particle still crossed "
-            f"a wall after "
-            f"{c.max_verification_loops} re-solves (compaction.max_verification_loops)"
+    elif code == S.UNSETTLED:
+        text = (
+            f"the wall verifications did not settle at {at} {floor}: a particle still crossed a "
+            f"wall after {c.max_verification_loops} re-solves"
         )
-    raise RuntimeError(f"run_steps returned an unknown code {code}")  # pragma: no cover - a bug
+        hint = "raise compaction.max_verification_loops"
+    else:  # pragma: no cover - a bug
+        raise RuntimeError(f"run_steps returned an unknown code {code}")
+    return f"{text}; {hint}" if advice else text
+
+
+def _core_chain_spans(failure: R.Failure, bars: R.Bars, contacts: R.Contacts, rc) -> bool:
+    """Do the core contacts of the failing step join a particle on the piston to one on the floor?
+
+    Core contacts (Fig. 8: ``d <= Ric_i + Ric_j`` at the last iterate of the step) joined into
+    clusters (union-find); the piston and the floor hold the particles whose vertical degree of
+    freedom they support.
+    """
+    nb = int(failure.nbars[0])
+    n = len(rc)
+    parent = np.arange(n)
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for e in range(nb):
+        i, j = int(bars.i[e]), int(bars.j[e])
+        if bars.length[e] <= rc[i] + rc[j]:
+            parent[root(i)] = root(j)
+    top = {root(i) for i in np.flatnonzero(contacts.support[:, 1] == R.PISTON)}
+    bottom = {root(i) for i in np.flatnonzero(contacts.support[:, 1] == R.FLOOR)}
+    return bool(top & bottom)
 
 
 def _outside(pos, rp, width, h, scale) -> str:

@@ -130,6 +130,11 @@ class CompactionConfig:
     self_weight: bool = False
     core_overlap_tolerance: float = 0.01  # fraction of Ric_i + Ric_j before a push-apart
     max_verification_loops: int = 20
+    # cut-back: a step that cannot be completed is retried in halves, down to this share of dt_s
+    min_substep_ratio: float = 1.0 / 1024.0
+    # a particle whose kept bars leave it braced below this (lambda_min of sum n n^T over the bar
+    # count; 0.5 for bars in every direction) keeps all its Delaunay edges as virtual bars; 0: never
+    min_bracing: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -184,6 +189,7 @@ _POSITIVE = {
     "compaction.max_newton_iterations",
     "compaction.cutoff_growth",
     "compaction.max_verification_loops",
+    "compaction.min_substep_ratio",
     "ensemble.realizations",
     "output.record_every",
     "packing.max_removal_attempts",
@@ -201,12 +207,17 @@ _NON_NEGATIVE = {
     "binder.core_fraction",
     "binder.binder_fraction",
     "output.snapshot_every",
+    "compaction.min_bracing",
 }
 
 # Keys added after results were written, left out of the resolved config while at their default:
 # the config hash (provenance, and the case key that resume matches parts by) of a scene that does
 # not use them stays what it was, so an older run resumes and its tables are written unchanged.
-_OMITTED_AT_DEFAULT = {("output", "snapshot_every"): 0.0}
+_OMITTED_AT_DEFAULT = {
+    ("output", "snapshot_every"): 0.0,
+    # a run that needs no cut-back is the same with any floor
+    ("compaction", "min_substep_ratio"): 1.0 / 1024.0,
+}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -372,6 +383,16 @@ def validate(cfg: Config) -> Config:
         raise ConfigError("compaction.cutoff_growth", c.cutoff_growth, "must be above 1")
     if not c.tolerance < 1.0:
         raise ConfigError("compaction.tolerance", c.tolerance, "must be below 1 (a relative error)")
+    if not c.min_substep_ratio <= 1.0:
+        raise ConfigError(
+            "compaction.min_substep_ratio", c.min_substep_ratio,
+            "must be at most 1 (the smallest sub-step as a share of dt_s, e.g. 1/1024)",
+        )  # fmt: skip
+    if not c.min_bracing < 0.5:
+        raise ConfigError(
+            "compaction.min_bracing", c.min_bracing,
+            "must be below 0.5 (the bracing of bars in every direction); 0 turns it off",
+        )  # fmt: skip
     o = cfg.output
     for i, x in enumerate(o.snapshots_at):
         if not 0.0 <= x <= 1.0:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["SimulationError"]
+__all__ = ["SimulationError", "Jammed"]
 
 
 class SimulationError(RuntimeError):
@@ -23,3 +23,12 @@ class SimulationError(RuntimeError):
         self.snapshot = snapshot
         self.snapshots = snapshots  # the snapshots asked for and taken before the failure
         self.degree = degree
+
+
+class Jammed(SimulationError):
+    """Bare rigid cores that cannot compact further: a chain of core contacts spans the sample
+    from the piston to the floor and no sub-step of the cut-back goes on (docs/robustness.md).
+
+    The physical limit of rigid disks, not a solver failure: the realization ends with status
+    ``jammed`` at ``degree``, its steps kept and counted by the reducer up to there.
+    """

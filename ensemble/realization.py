@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from ensemble.config import Config, ConfigError
-from ensemble.errors import SimulationError
+from ensemble.errors import Jammed, SimulationError
 from ensemble.tables import RUNS_COLUMNS
 
 __all__ = ["RealizationResult", "SimulationError", "simulate_realization", "make_rng"]
@@ -98,6 +98,18 @@ def simulate_realization(
         steps = result.steps
         snapshots = result.snapshots
         run.update(result.summary)
+    except Jammed as exc:
+        # the physical end of bare rigid cores: a result up to where they jammed, not a failure
+        run["status"] = "jammed"
+        run["error"] = f"{type(exc).__name__}: {exc}"
+        steps = exc.steps if exc.steps is not None else steps
+        snapshots = exc.snapshots
+        failure = exc.snapshot
+        run["failure_degree"] = exc.degree
+        run["final_compaction_degree"] = exc.degree
+        if failure is not None:
+            failure.insert(0, "realization", int(realization))
+            failure.insert(0, "case", case)
     except (SimulationError, ConfigError, FloatingPointError, np.linalg.LinAlgError) as exc:
         run["status"] = "failed"
         run["error"] = f"{type(exc).__name__}: {exc}"

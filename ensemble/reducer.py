@@ -60,28 +60,31 @@ def summary_columns(quantities: Iterable[str] = SUMMARY_QUANTITIES) -> list[str]
 
 
 class _Welford:
-    """Running mean and sum of squared deviations over realizations (Welford 1962)."""
+    """Running mean and sum of squared deviations over realizations (Welford 1962), per grid
+    point: a realization that ended early (jammed) counts only where it got to."""
 
     def __init__(self, shape: tuple[int, ...]):
-        self.n = 0
+        self.n = np.zeros(shape[0], np.int64)  # realizations averaged at each grid point
         self.mean = np.zeros(shape)
         self.m2 = np.zeros(shape)
 
-    def add(self, x: np.ndarray) -> None:
-        self.n += 1
-        delta = x - self.mean
-        self.mean += delta / self.n
-        self.m2 += delta * (x - self.mean)
+    def add(self, x: np.ndarray, upto: int | None = None) -> None:
+        """Add one curve; only its first ``upto`` grid points when given."""
+        k = len(self.n) if upto is None else upto
+        self.n[:k] += 1
+        n = self.n[:k, None].astype(np.float64)
+        delta = x[:k] - self.mean[:k]
+        self.mean[:k] += delta / n
+        self.m2[:k] += delta * (x[:k] - self.mean[:k])
 
     def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = self.n
-        if n < 2:
-            nan = np.full_like(self.mean, np.nan)
-            return self.mean.copy(), nan, nan.copy()
-        std = np.sqrt(self.m2 / (n - 1))
-        # Student-t 97.5 % quantile (scipy.special.stdtrit = stats.t.ppf without importing
-        # scipy.stats, ~50 MB of resident memory in every worker)
-        ci95 = stdtrit(n - 1, 0.975) * std / np.sqrt(n)
+        n = self.n[:, None].astype(np.float64)
+        nan = np.full_like(self.mean, np.nan)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            std = np.where(n >= 2, np.sqrt(self.m2 / (n - 1)), nan)
+            # Student-t 97.5 % quantile (scipy.special.stdtrit = stats.t.ppf without importing
+            # scipy.stats, ~50 MB of resident memory in every worker)
+            ci95 = np.where(n >= 2, stdtrit(np.maximum(n - 1, 1), 0.975) * std / np.sqrt(n), nan)
         return self.mean.copy(), std, ci95
 
 
@@ -170,6 +173,7 @@ def reduce_steps(
     record_every: float | Mapping[str, float],
     swept: Mapping[str, Mapping[str, Any]] | None = None,
     quantities: Iterable[str] = SUMMARY_QUANTITIES,
+    partial: Mapping[str, Iterable[int]] | None = None,
 ) -> pd.DataFrame:
     """Mean, standard deviation and Student-t 95 % half-width of the step curves, per case.
 
@@ -187,6 +191,10 @@ def reduce_steps(
         The swept values of each case, added as one column per key.
     quantities : iterable of str
         Columns to average (default :data:`ensemble.tables.SUMMARY_QUANTITIES`).
+    partial : mapping of case name to realization numbers, optional
+        Realizations that ended early for a physical reason (``status = "jammed"``): averaged at
+        the grid points up to the degree they reached, so ``n`` falls past it. The grid ends at
+        the smallest final degree of the ``ok`` realizations (the largest of these when none is).
 
     Returns
     -------
@@ -198,26 +206,35 @@ def reduce_steps(
     dataset = _dataset(steps)
     frames = []
     swept = swept or {}
-    for case, realizations in ok.items():
-        wanted = set(int(r) for r in realizations)
-        if not wanted:
+    partial = partial or {}
+    for case in dict.fromkeys([*ok, *partial]):
+        full = set(int(r) for r in ok.get(case, ()))
+        early = set(int(r) for r in partial.get(case, ())) - full
+        if not full and not early:
             continue
-        final = {r: d for r, d in _final_degrees(dataset, case).items() if r in wanted}
-        if not final:
+        degrees = _final_degrees(dataset, case)
+        final = {r: d for r, d in degrees.items() if r in full}
+        final_early = {r: d for r, d in degrees.items() if r in early}
+        if not final and not final_early:
             continue
         step = record_every[case] if isinstance(record_every, Mapping) else record_every
-        grid = summary_grid(float(step), min(final.values()))
+        end = min(final.values()) if final else max(final_early.values())
+        grid = summary_grid(float(step), end)
         acc = _Welford((len(grid), len(quantities)))
         for r, rows in _realization_groups(
             dataset, case, ["step", "compaction_degree", *quantities]
         ):
-            if r in wanted:
+            if r in full:
                 acc.add(_curve_on_grid(rows, grid, quantities))
+            elif r in final_early:
+                # no extrapolation past the degree where it jammed
+                upto = int(np.searchsorted(grid, final_early[r] * (1.0 + _GRID_SLACK) + _GRID_SLACK, side="right"))
+                acc.add(_curve_on_grid(rows, grid, quantities), upto)
         mean, std, ci95 = acc.result()
         frame = {
             "case": [case] * len(grid),
             "compaction_degree": grid,
-            "n": np.full(len(grid), acc.n),
+            "n": acc.n.copy(),
         }
         for j, q in enumerate(quantities):
             frame[f"{q}_mean"] = mean[:, j]

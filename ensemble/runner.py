@@ -339,8 +339,8 @@ class EnsembleResult:
 
     @property
     def failed(self) -> pd.DataFrame:
-        """The runs rows with ``status = "failed"``."""
-        return self.runs[self.runs["status"] != "ok"]
+        """The runs rows with ``status = "failed"`` (``jammed`` is a result, not a failure)."""
+        return self.runs[~self.runs["status"].isin(("ok", "jammed"))]
 
 
 def _metadata(cfg: Config, cases: list[Case]) -> dict[str, Any]:
@@ -472,7 +472,7 @@ def _compute(
             results = _closing(parallel(delayed(_execute)(fn, t) for t in todo), stack)
         for task, result in results:
             _write_part(out_dir, task, result)
-            if result.run.get("status") != "ok":
+            if result.run.get("status") not in ("ok", "jammed"):
                 failed += 1
                 what = f"case {task.case.name!r} " if task.case.name else ""
                 message = f"{what}realization {task.realization} failed: {result.run.get('error')}"
@@ -534,9 +534,12 @@ def consolidate(
 
     status = runs.column("status").to_pylist()
     ok: dict[str, list[int]] = {c.name: [] for c in cases}
+    jammed: dict[str, list[int]] = {c.name: [] for c in cases}
     for task, st in zip(tasks, status, strict=True):
         if st == "ok":
             ok[task.case.name].append(task.realization)
+        elif st == "jammed":
+            jammed[task.case.name].append(task.realization)
 
     steps_paths = [p for t in tasks if (p := _steps_part(out_dir, t)).exists()]
     steps_path = out_dir / "steps.parquet"
@@ -563,6 +566,7 @@ def consolidate(
         ok,
         record_every={c.name: c.cfg.output.record_every for c in cases},
         swept={c.name: c.point for c in cases},
+        partial=jammed,
     )
     summary_table = pa.Table.from_pandas(summary, preserve_index=False)
     for key, typ in sweep_types.items():

@@ -436,6 +436,8 @@ def _raw_contact(d, r1, r2, w_guess):
     G(w) = A1/2, or of the binding tangency margin when capped (docs/model-contact.md).
     """
     th1, th2, h, a, b, s1, c1, s2, c2, ss, cs, inv_d = _frame(d, r1, r2)
+    if not h > 0.0:  # pragma: no cover - binder_contact_warm clamps every d that rounds h to 0
+        return 0.0, 0.0, False, 0.0, 0.0
     target = 0.25 * (r1 * r1 * _segment(th1, s1, c1) + r2 * r2 * _segment(th2, s2, c2))  # A1/2
     if target <= 0.0:
         w, sw, cw, binding = 0.0, 0.0, 1.0, -1
@@ -645,7 +647,9 @@ def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
         return 0.0, 0.0, False, -1.0, 0.0
     if d_peak > 0.0 and d < d_peak:
         return lc_peak, 0.0, True, -1.0, 0.0
-    inside = d <= abs(r1 - r2)
+    # one circle inside the other, or within the clamp's offset of it: Heron's lens height of
+    # equal disks at d ~ 1e-17 (a Newton iterate driving two centres together) rounds to 0
+    inside = d <= abs(r1 - r2) + _D_INSIDE_RTOL * rs
     if inside:
         # no lens tip: evaluate at the internal tangency (relative offset keeps h > 0)
         d = abs(r1 - r2) + _D_INSIDE_RTOL * rs

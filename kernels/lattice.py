@@ -117,3 +117,57 @@ def edges_from_triangles(triangles: np.ndarray) -> np.ndarray:
     e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     e.sort(axis=1)
     return np.unique(e, axis=0)
+
+
+@njit(cache=True)
+def brace_bars(pos, edge_i, edge_j, keep, nb, min_bracing, m, poor, kept):
+    """Virtual bars for particles that the cut-off leaves without a lattice (section 3.3).
+
+    Virtual bars are there to keep the lattice solvable (section 3.3). The cut-off of section 2.2.1
+    can leave a particle in a large pore with one bar, or with bars nearly on one line: its
+    stiffness across that line is then the virtual stiffness times the square of a small angle,
+    and the Newton solve flings it across the lattice to satisfy the lengths of its bars (the
+    mismatch of its neighbours' increments divided by that angle). A particle whose bar directions
+    ``n`` give ``lambda_min(sum n n^T) < min_bracing * (number of bars)`` keeps all its Delaunay
+    edges (the paper's widening of the cut-off on a mechanism, section 2.2.3, for that particle
+    alone). The added bars are appended to ``keep[nb:]`` in edge order; they are virtual (longer
+    than the cut-off), store no load, and are not counted as bars of the lattice. Returns the new
+    number of bars. ``m`` (n, 3), ``poor`` (n,) and ``kept`` (edges,) are work arrays.
+    """
+    n = pos.shape[0]
+    for i in range(n):
+        m[i, 0] = 0.0
+        m[i, 1] = 0.0
+        m[i, 2] = 0.0
+    for e in range(edge_i.shape[0]):
+        kept[e] = False
+    for k in range(nb):
+        e = keep[k]
+        kept[e] = True
+        i = edge_i[e]
+        j = edge_j[e]
+        dx = pos[j, 0] - pos[i, 0]
+        dy = pos[j, 1] - pos[i, 1]
+        q = dx * dx + dy * dy
+        if not q > 0.0:
+            continue
+        for p in (i, j):
+            m[p, 0] += dx * dx / q
+            m[p, 1] += dx * dy / q
+            m[p, 2] += dy * dy / q
+    any_poor = False
+    for i in range(n):
+        tr = m[i, 0] + m[i, 2]
+        half = 0.5 * tr
+        det = m[i, 0] * m[i, 2] - m[i, 1] * m[i, 1]
+        lam = half - np.sqrt(max(half * half - det, 0.0))
+        poor[i] = lam < min_bracing * tr or tr == 0.0
+        any_poor = any_poor or poor[i]
+    if not any_poor:
+        return nb
+    total = nb
+    for e in range(edge_i.shape[0]):
+        if not kept[e] and (poor[edge_i[e]] or poor[edge_j[e]]):
+            keep[total] = e
+            total += 1
+    return total

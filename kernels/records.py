@@ -69,6 +69,8 @@ class Numerics(NamedTuple):
     overlap_rtol: float  # core overlap share before a push-apart (Fig. 7c)
     scale: float  # mean particle radius [mm]: support and predicate tolerances
     lscale: float  # box size [mm]: the round-off floor of the convergence tests
+    min_substep_ratio: float  # cut-back floor: the smallest sub-step over the step
+    min_bracing: float  # kernels.lattice.brace_bars (0: none)
 
 
 class Walls(NamedTuple):
@@ -176,6 +178,13 @@ class State(NamedTuple):
     max_residual: np.ndarray  # largest relative out-of-balance force of an accepted step
     max_overlap: np.ndarray  # largest core overlap seen [mm]
     last_residual: np.ndarray  # of the last accepted step
+    dt: np.ndarray  # the current step [ticks]: Schedule.dt, or a sub-step after a cut-back
+    successes: np.ndarray  # steps accepted in a row at the current sub-step
+    cutbacks: np.ndarray  # steps retried as a sub-step of half the size
+    substeps: np.ndarray  # accepted steps shorter than Schedule.dt
+    min_dt: np.ndarray  # the shortest and longest accepted step [ticks]
+    max_dt: np.ndarray
+    braced: np.ndarray  # bars added by kernels.lattice.brace_bars, summed over solves
 
 
 class Failure(NamedTuple):
@@ -262,7 +271,8 @@ def new_state() -> State:
     return State(
         t=f1(), step=i1(), rebuilt=i1(), nbars=i1(), retriangulations=i1(), newton=i1(),
         rebuilds=i1(), verify=i1(), assemblies=i1(), factorisations=i1(), max_residual=f1(),
-        max_overlap=f1(), last_residual=f1(),
+        max_overlap=f1(), last_residual=f1(), dt=np.ones(1), successes=i1(), cutbacks=i1(),
+        substeps=i1(), min_dt=np.full(1, np.inf), max_dt=f1(), braced=i1(),
     )  # fmt: skip
 
 

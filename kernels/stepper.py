@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from kernels.assembly import assemble, constrain
-from kernels.lattice import delaunay_still_valid, filter_bars
+from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import NO_WALL
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
@@ -54,6 +54,9 @@ MAX_MOVE = 0.5
 # (kernels.verification.verify_supports)
 HOLD_TICKS = 25.0
 HOLD_SHARE = 1e-2
+
+# a sub-step cut back after a failure grows back (doubles) after this many successes in a row
+GROW_AFTER = 2
 
 # Newton iterations with free bar typing before the types are frozen for the step
 FREEZE_AFTER = 4
@@ -393,11 +396,18 @@ def run_steps(
     sk = np.searchsorted(schedule.stop_t, state.t[0], side="right")
     steps_this_call = 0
     nb = 0
+    nb_lattice = 0
+    saved_hold = np.empty(n)
+    brace_m = np.empty((n, 3))
+    brace_poor = np.empty(n, np.bool_)
+    brace_kept = np.empty(ne, np.bool_)
+    # the smallest sub-step a cut-back may take [ticks]; ROUNDOFF-proof against halvings of dt
+    dt_floor = schedule.dt * numerics.min_substep_ratio * (1.0 - 1e-12)
     while state.t[0] < schedule.t_end:
         step = state.step[0] + 1
         t_old = state.t[0]
-        # the step never passes the end, a record or a stop
-        dt = schedule.dt
+        # the step (the current sub-step after a cut-back) never passes the end, a record or a stop
+        dt = state.dt[0]
         t_next = schedule.t_end
         if rk < nrec and schedule.record_t[rk] < t_next:
             t_next = schedule.record_t[rk]
@@ -422,14 +432,22 @@ def run_steps(
         if step == 1:
             assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
         _copy_2d(saved_sup, sup)
+        for i in range(n):
+            saved_hold[i] = contacts.hold_until[i]
         cutoff = numerics.cutoff
         retries = 0
         it_step = 0
         res = 0.0
         fref = 0.0
+        fail_code = DONE  # DONE: the step went through
         _pred_weights(predictor.dts, dt, wts)
         while True:
             nb = filter_bars(x0, rp, lattice.edge_i, lattice.edge_j, cutoff, bars.keep)
+            nb_lattice = nb
+            if numerics.min_bracing > 0.0:
+                nb = brace_bars(x0, lattice.edge_i, lattice.edge_j, bars.keep, nb,
+                                numerics.min_bracing, brace_m, brace_poor, brace_kept)
+                state.braced[0] += nb - nb_lattice
             for e in range(nb):
                 bars.i[e] = lattice.edge_i[bars.keep[e]]
                 bars.j[e] = lattice.edge_j[bars.keep[e]]
@@ -444,7 +462,7 @@ def run_steps(
                     failure.particle[0] = bi
                     failure.other[0] = bj
                     _record_failure(failure, step, t_new, u, nb)
-                    return COINCIDENT
+                    return COINCIDENT  # the state at the step start: no sub-step mends it
             _copy_2d(sup, saved_sup)
             refresh_supports(x0, rp, walls, off_new, contacts)
             status = CONVERGED
@@ -481,11 +499,10 @@ def run_steps(
                         break
                     it_step += its
                     if status == NEWTON_FAILED:
-                        state.newton[0] += it_step
-                        _record_failure(failure, step, t_new, u, nb)
                         failure.residual[0] = res
                         failure.correction[0] = drel
-                        return NO_CONVERGENCE
+                        fail_code = NO_CONVERGENCE
+                        break
                     if not have_first:
                         have_first = True
                         _copy_2d(u1, u)
@@ -504,12 +521,12 @@ def run_steps(
                 if changes == 0:
                     break
                 state.verify[0] += 1
+            if fail_code != DONE:
+                break
             if status != NEWTON_SINGULAR:
                 if changes != 0:
                     # the last re-solve still left a particle through a wall: never accept it
-                    state.newton[0] += it_step
-                    _record_failure(failure, step, t_new, u, nb)
-                    return UNSETTLED
+                    fail_code = UNSETTLED
                 break
             # section 2.2.3: a singular matrix (mechanism) -> retriangulate with a larger cut-off
             work.has_factor[0] = False
@@ -521,23 +538,50 @@ def run_steps(
                     if lattice.perm[i] == row // dim:
                         failure.particle[0] = i
                 failure.axis[0] = row % dim
-                _record_failure(failure, step, t_new, u, nb)
-                state.newton[0] += it_step
-                return SINGULAR
+                fail_code = SINGULAR
+                break
             cutoff *= numerics.cutoff_growth
-        # accept the step
         state.newton[0] += it_step
+        if fail_code == DONE:
+            for i in range(n):
+                s = 0.0
+                for a in range(dim):
+                    s += u[i, a] * u[i, a]
+                if s > (MAX_MOVE * rp[i]) ** 2:
+                    failure.particle[0] = i
+                    fail_code = TOO_FAR
+                    break
+        if fail_code != DONE:
+            if 0.5 * dt >= dt_floor:
+                # cut-back: the same step again as a sub-step of half the size, from the same
+                # state (positions, supports, holds, predictor and bar states are as they were)
+                _copy_2d(sup, saved_sup)
+                for i in range(n):
+                    contacts.hold_until[i] = saved_hold[i]
+                work.has_factor[0] = False
+                state.dt[0] = 0.5 * dt
+                state.successes[0] = 0
+                state.cutbacks[0] += 1
+                state.rebuilt[0] = 1  # the positions did not move: the triangulation still holds
+                continue
+            _record_failure(failure, step, t_new, u, nb)
+            return fail_code
+        # accept the step
         for e in range(nb):
             for c in range(3):  # the start of each bar's angle solve in the next step
                 edge_w[bars.keep[e], c] = bars.w[e, c]
-        for i in range(n):
-            s = 0.0
-            for a in range(dim):
-                s += u[i, a] * u[i, a]
-            if s > (MAX_MOVE * rp[i]) ** 2:
-                failure.particle[0] = i
-                _record_failure(failure, step, t_new, u, nb)
-                return TOO_FAR
+        if dt < schedule.dt * (1.0 - 1e-12):
+            state.substeps[0] += 1
+        if dt < state.min_dt[0]:
+            state.min_dt[0] = dt
+        if dt > state.max_dt[0]:
+            state.max_dt[0] = dt
+        if state.dt[0] < schedule.dt:
+            # the sub-step grows back after GROW_AFTER successes in a row
+            state.successes[0] += 1
+            if state.successes[0] >= GROW_AFTER:
+                state.dt[0] = min(2.0 * state.dt[0], schedule.dt)
+                state.successes[0] = 0
         # score the predictor candidates on this step's free increments, then add it to the history
         for k in range(N_PRED_KINDS):
             perr[k] = 0.0
@@ -574,14 +618,14 @@ def run_steps(
             state.max_overlap[0] = worst
         state.t[0] = t_new
         state.step[0] = step
-        state.nbars[0] = nb
+        state.nbars[0] = nb_lattice
         steps_this_call += 1
         if rk < nrec and schedule.record_t[rk] <= t_new:
             reactions(work.g, lattice.perm, contacts, u, materials.kv, walls)
-            _count_bars(bars, nb, particles, counts)
+            _count_bars(bars, nb_lattice, particles, counts)
             rec[rk, R_STEP] = step
             rec[rk, R_T] = t_new
-            rec[rk, R_NBARS] = nb
+            rec[rk, R_NBARS] = nb_lattice
             rec[rk, R_NNONE] = counts[0]
             rec[rk, R_NBINDER] = counts[1]
             rec[rk, R_NCORE] = counts[2]

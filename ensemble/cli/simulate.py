@@ -74,6 +74,10 @@ def command(
     if result.particles is not None:
         write_table(out / "particles.parquet", result.particles, meta)
     atomic_write_text(out / "config.toml", config_to_toml(cfg))
+    if run["status"] == "jammed":
+        click.echo(f"{cfg.scene.name}: jammed at compaction degree {run['final_compaction_degree']:.4%}: "
+                   f"{run['error']} (tables in {out}/)")
+        return
     if run["status"] != "ok":
         # bad input found only once the scene is built (an unreachable porosity, a piston step too
         # coarse for the particles) exits 2 like any other bad input (README, Commands)

@@ -37,6 +37,7 @@ from ensemble.plots._common import (
     TablesError,
     load_tables,
 )
+from ensemble.plots.failure import failed_realizations, failure_figure
 from ensemble.plots.lattice import lattice_figure
 from ensemble.plots.loads import (
     density_pressure_figure,
@@ -59,6 +60,7 @@ __all__ = [
     "load_tables",
     "contact_shares_figure",
     "lattice_figure",
+    "failure_figure",
     "k0_figure",
     "pressures_figure",
     "pair_force_figure",
@@ -82,7 +84,10 @@ FIGURES: tuple[tuple[str, str, Callable[..., Figure]], ...] = (
     ("pair-force", "Fig. 14b", pair_force_figure),
     ("density-pressure", "Fig. 15", density_pressure_figure),
     ("stress-strain", "Fig. 17c/d", stress_strain_figure),
+    ("failure", "why a realization stopped", failure_figure),
 )
+# failure figures drawn at most (one per failed realization)
+MAX_FAILURE_FIGURES = 4
 
 
 def _slug(case: str) -> str:
@@ -169,6 +174,12 @@ def plot_directory(
             ]
         elif name == "stress-strain":
             jobs = [(name, {"measured": measured})]
+        elif name == "failure":
+            pairs = failed_realizations(tables)[:MAX_FAILURE_FIGURES]
+            jobs = [
+                (f"failure-{_slug(c) + '-' if c else ''}r{r}", {"case": c, "realization": r})
+                for c, r in pairs
+            ] or [(name, {})]
         for file_name, kwargs in jobs:
             try:
                 fig = function(tables, **kwargs)

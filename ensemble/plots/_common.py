@@ -38,7 +38,7 @@ MEASURED_MAX_COMPACTION = {"pervious-pc025": 0.035, "pervious-pc030": 0.060}
 # smoke scene against 1e-4 at the end), drawn hollow and left out of the Fig. 13a fit.
 K0_LOADED_FRACTION = 1e-6
 
-_TABLES = ("runs", "steps", "summary", "snapshots")
+_TABLES = ("runs", "steps", "summary", "snapshots", "failures")
 _DPI = 110
 
 
@@ -67,7 +67,7 @@ class Tables:
     Attributes
     ----------
     directory : Path
-    runs, steps, summary, snapshots : pandas.DataFrame or None
+    runs, steps, summary, snapshots, failures : pandas.DataFrame or None
         The Parquet tables present (None when the file is absent).
     config : dict
         The resolved config (``config.toml``, else the Parquet provenance), empty if neither.
@@ -80,6 +80,7 @@ class Tables:
     steps: pd.DataFrame | None = None
     summary: pd.DataFrame | None = None
     snapshots: pd.DataFrame | None = None
+    failures: pd.DataFrame | None = None  # the lattices of failing steps (failures.parquet)
     config: dict[str, Any] = field(default_factory=dict)
     missing: dict[str, str] = field(default_factory=dict)
 

@@ -1,0 +1,188 @@
+"""Step control (docs/robustness.md): cut-back into sub-steps, bracing of under-braced particles,
+and what a failed realization leaves behind."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from ensemble.cli import main
+from ensemble.lattice import triangulate
+from kernels.lattice import brace_bars, filter_bars
+
+SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
+# a short smoke compaction: 20 steps of the smoke scene (the first 1.2 mm)
+SHORT = ("compaction.displacement_mm=1.2",)
+
+
+def simulate(out: Path, *sets: str):
+    args = ["simulate", str(SMOKE), "--no-progress", "--out", str(out)]
+    for s in (*SHORT, *sets):
+        args += ["--set", s]
+    res = CliRunner().invoke(main, args)
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    read = lambda name: pd.read_parquet(out / name) if (out / name).exists() else None  # noqa: E731
+    return res, read("runs.parquet"), read("steps.parquet"), read("failures.parquet")
+
+
+# --- bracing -------------------------------------------------------------------------------------
+def _brace(pos, rp, cutoff, min_bracing):
+    tri = triangulate(pos[:, 0], pos[:, 1])
+    ne = len(tri.edge_i)
+    keep = np.zeros(ne, np.int64)
+    nb = filter_bars(pos, rp, tri.edge_i, tri.edge_j, cutoff, keep)
+    n = len(pos)
+    total = brace_bars(pos, tri.edge_i, tri.edge_j, keep, nb, min_bracing, np.empty((n, 3)),
+                       np.empty(n, np.bool_), np.empty(ne, np.bool_))  # fmt: skip
+    return tri, keep, nb, total
+
+
+def _naive_poor(pos, bars, n, min_bracing):
+    """Particles whose bars' directions leave lambda_min(sum n n^T) below min_bracing x count."""
+    poor = set()
+    for p in range(n):
+        dirs = [pos[j] - pos[i] for i, j in bars if p in (i, j)]
+        m = sum((np.outer(d, d) / (d @ d) for d in dirs), np.zeros((2, 2)))
+        if not dirs or np.linalg.eigvalsh(m)[0] < min_bracing * len(dirs):
+            poor.add(p)
+    return poor
+
+
+def test_a_particle_on_two_collinear_bars_keeps_its_delaunay_edges():
+    """Particle 0 between two close neighbours on a line, the others far: the cut-off leaves it two
+    collinear bars (no stiffness across the line); bracing gives it back every Delaunay edge, and
+    the bars added are exactly the Delaunay edges of the under-braced particles (numpy twin)."""
+    pos = np.array([[5.0, 5.0], [3.0, 5.01], [7.0, 4.99], [5.0, 9.0], [5.0, 1.0], [1.0, 1.0],
+                    [9.0, 9.0]])  # fmt: skip
+    rp = np.full(len(pos), 1.0)
+    tri, keep, nb, total = _brace(pos, rp, 1.5, 0.01)
+    edges = [(int(tri.edge_i[e]), int(tri.edge_j[e])) for e in range(len(tri.edge_i))]
+    kept = [edges[e] for e in keep[:nb]]
+    assert {(0, 1), (0, 2)} <= set(kept) and sum(0 in k for k in kept) == 2
+    poor = _naive_poor(pos, kept, len(pos), 0.01)
+    assert 0 in poor
+    expect = [e for e in range(len(edges)) if e not in set(keep[:nb]) and set(edges[e]) & poor]
+    # in edge order after the cut-off's bars: a deterministic lattice
+    assert list(keep[nb:total]) == expect
+    assert {k for k in edges if 0 in k} <= {edges[e] for e in keep[:total]}
+
+
+def test_a_well_braced_lattice_is_left_alone():
+    """A triangular lattice of touching disks: every particle is braced; nothing is added."""
+    g = np.array([[i + 0.5 * (j % 2), j * np.sqrt(3) / 2] for j in range(5) for i in range(5)]) * 2.0
+    rp = np.full(len(g), 1.0)
+    _, _, nb, total = _brace(g, rp, 1.5, 0.01)
+    assert total == nb
+
+
+# --- cut-back ------------------------------------------------------------------------------------
+def test_cut_back_completes_what_a_full_step_cannot(tmp_path):
+    """The smoke scene in ten steps of 0.6 mm (dt 0.02 s, the coarsest that the piston step allows):
+    without cut-back (min_substep_ratio = 1) a particle moves more than half its radius in one
+    step and the realization fails; with it that step is retried in halves and the compaction
+    ends. The records stay on the grid of output.record_every and sub-steps count as steps."""
+    coarse = ("compaction.displacement_mm=6.0", "compaction.dt_s=0.02")
+    res, runs, _, _ = simulate(tmp_path / "none", *coarse, "compaction.min_substep_ratio=1")
+    assert res.exit_code == 1 and runs.status.iloc[0] == "failed"
+    assert "moved more than 0.5 x its radius" in runs.error.iloc[0]
+    res, runs, steps, _ = simulate(tmp_path / "cut", *coarse)
+    assert res.exit_code == 0, res.output
+    r = runs.iloc[0]
+    assert r.cutbacks > 0 and r.substeps > 0 and r.steps == 10
+    assert r.min_dt_s < r.dt_s and r.max_dt_s == pytest.approx(r.dt_s, rel=1e-12)
+    # ten records at 3, 6, ..., 30 %: record_every = 0.01 rounded to whole steps of 3 %; the
+    # degrees are those of whole steps (1e-12: the round-off of dz k / h0)
+    np.testing.assert_allclose(steps.compaction_degree, 0.03 * np.arange(1, 11), rtol=1e-12)
+    np.testing.assert_allclose(steps.time_s, 0.02 * np.arange(1, 11), rtol=1e-12)
+    # the kernel's step counter counts the sub-steps too: more steps than the ten of the schedule
+    assert np.all(np.diff(steps.step) >= 1) and steps.step.iloc[-1] > 10
+    assert (steps.residual <= 1e-4).all()  # compaction.tolerance of the smoke scene
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [("compaction.min_substep_ratio", "0"), ("compaction.min_substep_ratio", "-0.5"),
+     ("compaction.min_substep_ratio", "2"), ("compaction.min_bracing", "-0.1"),
+     ("compaction.min_bracing", "0.5")],
+)  # fmt: skip
+def test_bad_step_control_values_exit_2(tmp_path, key, value):
+    res = CliRunner().invoke(main, ["check", str(SMOKE), "--set", f"{key}={value}"])
+    assert res.exit_code == 2
+    assert key in res.output and value in res.output
+
+
+# --- failure artefacts ---------------------------------------------------------------------------
+def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
+    """One Newton iteration a step and no cut-back: the first loaded step fails. Its steps up to
+    the failure are kept, failures.parquet holds the particles (with the increments the step tried)
+    and bars of the failing step, and runs.parquet points at it."""
+    res, runs, steps, failures = simulate(
+        tmp_path, "compaction.max_newton_iterations=1", "compaction.min_substep_ratio=1",
+    )  # fmt: skip
+    assert res.exit_code == 1
+    r = runs.iloc[0]
+    assert r.status == "failed" and r.failure_snapshot == "failures.parquet"
+    parts = failures[failures.kind == "particle"]
+    assert len(parts) == r.n_particles and np.isfinite(parts[["ux_mm", "uy_mm"]].to_numpy()).all()
+    assert (failures.kind == "bar").sum() > 0
+    assert (failures.compaction_degree == r.failure_degree).all()
+    # the steps recorded before the failing one (none after it)
+    if steps is not None:
+        assert steps.compaction_degree.max() < r.failure_degree
+
+
+# --- jammed --------------------------------------------------------------------------------------
+def test_bare_cores_end_jammed_and_are_counted_up_to_there(tmp_path):
+    """Bare rigid cores (thickness 0) of the smoke scene, realization 0: a chain of cores spans the
+    sample and no sub-step goes on; the realization ends jammed (not failed) with its steps, and
+    an ensemble counts it in the summary up to the degree where it jammed."""
+    res, runs, steps, failures = simulate(tmp_path / "bare", "compaction.displacement_mm=6.0",
+                                          "binder.thickness_ratio=0.0")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    r = runs.iloc[0]
+    assert r.status == "jammed" and "chain of bare cores" in r.error
+    assert 0.0 < r.final_compaction_degree < 0.3
+    assert steps.compaction_degree.max() <= r.final_compaction_degree
+    assert failures is not None and (failures.kind == "particle").sum() == r.n_particles
+    out = tmp_path / "ens"
+    res = CliRunner().invoke(main, ["run", str(SMOKE), "--out", str(out), "--jobs", "1",
+                                    "--realizations", "3", "--set", "binder.thickness_ratio=0.0"])  # fmt: skip
+    runs = pd.read_parquet(out / "runs.parquet")
+    summary = pd.read_parquet(out / "summary.parquet")
+    assert res.exit_code == 0, res.output  # jammed is a result: the command succeeds
+    jammed = runs[runs.status == "jammed"]
+    ok = runs[runs.status == "ok"]
+    assert len(jammed) >= 1 and len(jammed) + len(ok) == 3
+    # n at a degree is the number of realizations that recorded it (a jammed one up to its last
+    # record before the jam; 1e-9: the grid's slack on degrees reached to round-off)
+    steps = pd.read_parquet(out / "steps.parquet")
+    last = steps.groupby("realization").compaction_degree.max()
+    assert (last[jammed.realization] <= jammed.set_index("realization").final_compaction_degree).all()
+    assert (summary.n < 3).any() and summary.n.iloc[0] == 3
+    for degree, n in zip(summary.compaction_degree, summary.n, strict=True):
+        assert n == (last >= degree - 1e-9).sum()
+
+
+def test_a_binder_scene_that_cannot_go_on_fails_not_jams(tmp_path):
+    """The same stop with binder (no cut-back, ten coarse steps): failed, not jammed."""
+    res, runs, _, _ = simulate(tmp_path, "compaction.displacement_mm=6.0", "compaction.dt_s=0.02",
+                               "compaction.min_substep_ratio=1")  # fmt: skip
+    assert res.exit_code == 1 and runs.status.iloc[0] == "failed"
+
+
+def test_two_centres_almost_on_one_spot_get_the_clamped_contact():
+    """Equal disks at d = 5.6e-17 (a Newton iterate of a pervious-pc025 run drove two centres
+    together; Heron's lens height rounded to 0 and 1/h raised ZeroDivisionError): the contact is
+    the clamp at the internal tangency, as for any d inside it (docs/model-contact.md)."""
+    from kernels.contact import binder_contact_warm
+
+    r = 3.9375
+    clamp = binder_contact_warm(0.0, r, r, -1.0, 0.0, -1.0)
+    for d in (5.551115123125783e-17, 1e-12, 1e-9 * r):
+        got = binder_contact_warm(d, r, r, -1.0, 0.0, -1.0)
+        assert np.isfinite(got[:2]).all()
+        assert got[0] == clamp[0] and got[1] == 0.0
