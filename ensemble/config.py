@@ -48,6 +48,7 @@ class ConfigError(ValueError):
     def __init__(self, key: str, value: Any, message: str):
         self.key = key
         self.value = value
+        self.reason = message
         super().__init__(f"{key} = {value!r}: {message}")
 
 
@@ -115,6 +116,7 @@ class PackingConfig:
     sphericity: float | None = None  # German's correction; None = circular aggregates, no work
     fill_factor: float = 1.6  # particles dropped until the bed passes height_mm * fill_factor cap
     max_removal_attempts: int = 20000
+    max_falls: int = 10  # falls tried when the porosity correction of one gets stuck
 
 
 @dataclass(frozen=True)
@@ -193,6 +195,7 @@ _POSITIVE = {
     "ensemble.realizations",
     "output.record_every",
     "packing.max_removal_attempts",
+    "packing.max_falls",
 }
 _NON_NEGATIVE = {
     "materials.binder_density_kg_m3",
@@ -217,6 +220,8 @@ _OMITTED_AT_DEFAULT = {
     ("output", "snapshot_every"): 0.0,
     # a run that needs no cut-back is the same with any floor
     ("compaction", "min_substep_ratio"): 1.0 / 1024.0,
+    # a realization whose first fall reaches the target is the same with any number of falls
+    ("packing", "max_falls"): 10,
 }
 
 

@@ -80,7 +80,34 @@ def _grid(x, y, r, width_mm, alive):
     return rmax, cell, ncol, nrow, head, nxt
 
 
+class _RemovalStuck(ConfigError):
+    """Step 8 found no particle to remove: this fall cannot reach the target porosity."""
+
+
 def pack(cfg: Config, rng: np.random.Generator) -> Packing:
+    """Pack the disks of a scene by random fall, trim at the compaction line, correct the porosity.
+
+    A fall whose porosity correction gets stuck (no particle left whose removal keeps the others
+    stable, below the target) is redone with the next random numbers of ``rng``, up to
+    ``packing.max_falls`` falls: a packing that reaches the target is the realization, and a
+    realization whose first fall reaches it is what it always was (``info["falls"]`` counts them).
+    See :func:`_pack_once` for the rest.
+    """
+    for fall in range(1, cfg.packing.max_falls + 1):
+        try:
+            packing = _pack_once(cfg, rng)
+        except _RemovalStuck as exc:
+            if fall == cfg.packing.max_falls:
+                raise ConfigError(
+                    exc.key, exc.value, f"{exc.reason} in any of {fall} falls (packing.max_falls)"
+                ) from None
+            continue
+        packing.info["falls"] = fall
+        return packing
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _pack_once(cfg: Config, rng: np.random.Generator) -> Packing:
     """Pack the disks of a scene by random fall, trim at the compaction line, correct the porosity.
 
     Parameters
@@ -272,7 +299,7 @@ def _correct_porosity(cfg, rng, x, y, r, cls, alive, prob, rp_k, porosity, targe
         if not open_.any():
             if target - porosity <= POROSITY_TOLERANCE:
                 break
-            raise ConfigError(
+            raise _RemovalStuck(
                 "packing.target_porosity",
                 p.target_porosity,
                 f"cannot be reached: stopped at {porosity:.4f} (target {target:.4f}), no "

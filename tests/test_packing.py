@@ -177,3 +177,23 @@ def test_cli_pack_unreachable_exits_2_and_keeps_old_file(tmp_path):
     assert res.exit_code == 2
     assert "packing.target_porosity" in res.output and "Traceback" not in res.output
     assert out.read_bytes() == b"old"
+
+
+def test_a_stuck_porosity_correction_is_redone_with_a_new_fall():
+    """Smoke scene at porosity 0.5, realization 3 of the ensemble: its first fall cannot reach the
+    target (no particle left whose removal keeps the others stable); the next fall of the same
+    generator does. With packing.max_falls = 1 the realization stops with a ConfigError naming the
+    key. A realization whose first fall reaches the target is unchanged (falls = 1)."""
+    from ensemble.runner import realization_seed
+
+    cfg = load_config(SMOKE, {"packing.target_porosity": 0.5})
+    seed = realization_seed(cfg.ensemble.seed, "", 3)
+    p = pack(cfg, make_rng(seed))
+    assert p.info["falls"] > 1
+    assert abs(p.info["porosity"] - 0.5) <= 0.005  # POROSITY_TOLERANCE of step 8 (ensemble.packing)
+    once = load_config(SMOKE, {"packing.target_porosity": 0.5, "packing.max_falls": 1})
+    with pytest.raises(ConfigError, match="packing.target_porosity.*packing.max_falls"):
+        pack(once, make_rng(seed))
+    first = pack(cfg, make_rng(realization_seed(cfg.ensemble.seed, "", 0)))
+    again = pack(once, make_rng(realization_seed(cfg.ensemble.seed, "", 0)))
+    assert first.info["falls"] == 1 and np.array_equal(first.x_mm, again.x_mm)
