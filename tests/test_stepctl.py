@@ -133,6 +133,15 @@ def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
     # the steps recorded before the failing one (none after it)
     if steps is not None:
         assert steps.compaction_degree.max() < r.failure_degree
+    # ensemble plot draws it: the lattice with the tried increments as arrows
+    from ensemble.plots import load_tables
+    from ensemble.plots.failure import failure_figure
+
+    fig = failure_figure(load_tables(tmp_path))
+    ax = fig.axes[0]
+    arrows = [c for c in ax.collections if c.get_gid() == "increments"]
+    assert len(arrows) == 1 and len(arrows[0].get_offsets()) == r.n_particles
+    assert "failed" in fig._suptitle.get_text()
 
 
 # --- jammed --------------------------------------------------------------------------------------

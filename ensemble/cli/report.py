@@ -90,23 +90,28 @@ def format_report(
     lines = [title] if title else []
     wall = runs["wall_s"].astype(float)
     n_ok = int((runs["status"] == "ok").sum())
+    n_jam = int((runs["status"] == "jammed").sum())
+    jam = f", {n_jam} jammed" if n_jam else ""
     lines.append(
-        f"{len(runs)} realization(s): {n_ok} ok, {len(runs) - n_ok} failed; "
+        f"{len(runs)} realization(s): {n_ok} ok{jam}, {len(runs) - n_ok - n_jam} failed; "
         f"run time {wall.sum():.3g} s in all (summed over realizations), "
         f"{wall.mean():.3g} s per realization; ± is the {what}"
     )
     for case, group in runs.groupby("case", sort=False):
         ok = group["status"] == "ok"
+        jammed = group["status"] == "jammed"
         w = group["wall_s"].astype(float)
         label = case if case else "(no sweep)"
         lines.append("")
+        jam = f", {int(jammed.sum())} jammed" if jammed.any() else ""
         lines.append(
-            f"case {label}: {int(ok.sum())} ok, {int((~ok).sum())} failed; "
+            f"case {label}: {int(ok.sum())} ok{jam}, {int((~ok & ~jammed).sum())} failed; "
             f"run time {w.sum():.3g} s, per realization {w.mean():.3g} s "
             f"(min {w.min():.3g}, max {w.max():.3g})"
         )
         for _, bad in group[~ok].iterrows():
-            lines.append(f"  failed: realization {bad['realization']}: {bad['error']}")
+            what = "jammed" if bad["status"] == "jammed" else "failed"
+            lines.append(f"  {what}: realization {bad['realization']}: {bad['error']}")
         lines.append(format_summary(summary, case, at=at, spread=spread))
     return "\n".join(lines)
 

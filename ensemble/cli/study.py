@@ -124,7 +124,7 @@ def command(
         raise SystemExit(130) from None
     click.echo(format_study(result))
     click.echo(f"tables and plot in {out_dir}", err=True)
-    failed = sum(int((r.runs["status"] != "ok").sum()) for r in result.ensembles.values())
+    failed = sum(int((~r.runs["status"].isin(("ok", "jammed"))).sum()) for r in result.ensembles.values())
     if failed:
         click.echo(f"{failed} realization(s) failed (see DIR/dt=*/runs.parquet)", err=True)
         raise SystemExit(1)
