@@ -136,7 +136,8 @@ class CompactionConfig:
     min_substep_ratio: float = 1.0 / 1024.0
     # a particle whose kept bars leave it braced below this (lambda_min of sum n n^T over the bar
     # count; 0.5 for bars in every direction) keeps all its Delaunay edges as virtual bars; 0: never
-    min_bracing: float = 0.01
+    # (the default: it moves paper-section4's means by up to 2.9 standard errors, docs/model.md)
+    min_bracing: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -222,6 +223,7 @@ _OMITTED_AT_DEFAULT = {
     ("compaction", "min_substep_ratio"): 1.0 / 1024.0,
     # a realization whose first fall reaches the target is the same with any number of falls
     ("packing", "max_falls"): 10,
+    ("compaction", "min_bracing"): 0.0,
 }
 
 

@@ -146,32 +146,30 @@ def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
 
 # --- jammed --------------------------------------------------------------------------------------
 def test_bare_cores_end_jammed_and_are_counted_up_to_there(tmp_path):
-    """Bare rigid cores (thickness 0) of the smoke scene, realization 0: a chain of cores spans the
-    sample and no sub-step goes on; the realization ends jammed (not failed) with its steps, and
-    an ensemble counts it in the summary up to the degree where it jammed."""
-    res, runs, steps, failures = simulate(tmp_path / "bare", "compaction.displacement_mm=6.0",
-                                          "binder.thickness_ratio=0.0")  # fmt: skip
-    assert res.exit_code == 0, res.output
-    r = runs.iloc[0]
-    assert r.status == "jammed" and "chain of bare cores" in r.error
-    assert 0.0 < r.final_compaction_degree < 0.3
-    assert steps.compaction_degree.max() <= r.final_compaction_degree
-    assert failures is not None and (failures.kind == "particle").sum() == r.n_particles
+    """Bare rigid cores (thickness 0) of the smoke ensemble: in realization 3 a chain of cores spans
+    the sample and no sub-step goes on. It ends jammed (not failed) with its steps and the lattice
+    of the last step tried, the command succeeds, and the summary counts it up to its last record
+    (n falls from 4 to 3 past it)."""
     out = tmp_path / "ens"
     res = CliRunner().invoke(main, ["run", str(SMOKE), "--out", str(out), "--jobs", "1",
-                                    "--realizations", "3", "--set", "binder.thickness_ratio=0.0"])  # fmt: skip
+                                    "--set", "binder.thickness_ratio=0.0"])  # fmt: skip
+    assert res.exit_code == 0, res.output  # jammed is a result: the command succeeds
     runs = pd.read_parquet(out / "runs.parquet")
     summary = pd.read_parquet(out / "summary.parquet")
-    assert res.exit_code == 0, res.output  # jammed is a result: the command succeeds
+    steps = pd.read_parquet(out / "steps.parquet")
+    failures = pd.read_parquet(out / "failures.parquet")
     jammed = runs[runs.status == "jammed"]
     ok = runs[runs.status == "ok"]
-    assert len(jammed) >= 1 and len(jammed) + len(ok) == 3
+    assert len(jammed) >= 1 and len(jammed) + len(ok) == len(runs)
+    j = jammed.iloc[0]
+    assert "chain of bare cores" in j.error and 0.0 < j.final_compaction_degree < 0.3
+    assert j.failure_snapshot == "failures.parquet"
+    assert (failures[failures.realization == j.realization].kind == "particle").sum() == j.n_particles
     # n at a degree is the number of realizations that recorded it (a jammed one up to its last
     # record before the jam; 1e-9: the grid's slack on degrees reached to round-off)
-    steps = pd.read_parquet(out / "steps.parquet")
     last = steps.groupby("realization").compaction_degree.max()
     assert (last[jammed.realization] <= jammed.set_index("realization").final_compaction_degree).all()
-    assert (summary.n < 3).any() and summary.n.iloc[0] == 3
+    assert summary.n.iloc[0] == len(runs) and summary.n.iloc[-1] == len(ok)
     for degree, n in zip(summary.compaction_degree, summary.n, strict=True):
         assert n == (last >= degree - 1e-9).sum()
 
