@@ -355,3 +355,36 @@ def test_triangulation_keeps_its_predictor_history_only_while_recent():
     fresh = _Lattice(len(x), tri)
     fresh.take_history(a, 5)  # a new triangulation starts from the current history
     assert np.all(fresh.predictor.hist == 1.0)
+
+
+def test_general_dimension_assembly_equals_the_planar_one():
+    """The general D x D assembly (kernels.assembly._bars_nd) on a planar cluster embedded in 3D
+    (z = 0, no z increments) gives the planar assembly's forces and x-y stiffness blocks; the z
+    rows carry nothing. Both compute the same products in the same order: equal to round-off."""
+    from kernels.assembly import assemble_lattice
+
+    cfg = make_cfg(materials__binder_viscosity_MPa_s=1e-3)
+    x, y, rc, rp = random_cluster(3)
+    n = len(x)
+    rng = np.random.default_rng(4)
+    u2 = np.column_stack([rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)])
+    tri = triangulate(x, y)
+    m = cfg.materials
+    mat = materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa, m.binder_viscosity_MPa_s,
+                           m.virtual_stiffness_N_per_mm)  # fmt: skip
+    ab2, g2, b2 = assemble_lattice(np.column_stack([x, y]), u2, tri.edge_i, tri.edge_j, tri.perm,
+                                   tri.hb, particles_record(rc, rp), mat, 1e-3)  # fmt: skip
+    mhalf = (tri.hb - 1) // 2  # particles up to m apart in the band order
+    hb3 = 3 * mhalf + 2
+    part3 = particles_record(rc, rp, fext=np.zeros((n, 3)))
+    ab3, g3, b3 = assemble_lattice(np.column_stack([x, y, np.zeros(n)]),
+                                   np.column_stack([u2, np.zeros(n)]), tri.edge_i, tri.edge_j,
+                                   tri.perm, hb3, part3, mat, 1e-3)  # fmt: skip
+    ne = len(tri.edge_i)
+    np.testing.assert_allclose(b3.force[:ne], b2.force[:ne], rtol=1e-14, atol=0)
+    K2, K3 = band_to_dense(ab2, tri.hb), band_to_dense(ab3, hb3)
+    xy = np.array([3 * k + a for k in range(n) for a in (0, 1)])
+    z = np.arange(2, 3 * n, 3)
+    np.testing.assert_allclose(K3[np.ix_(xy, xy)], K2, rtol=0, atol=1e-14 * np.abs(K2).max())
+    np.testing.assert_allclose(g3[xy], g2, rtol=0, atol=1e-14 * np.abs(g2).max())
+    assert np.all(K3[z] == 0.0) and np.all(g3[z] == 0.0)

@@ -85,6 +85,13 @@ def assert_clear_failure(res, status: int, *words: str):
 
 # --- cases that must run clean -----------------------------------------------------------------
 CLEAN = {
+    # bare rigid cores: the skeleton gives way by particles moving past each other, which the
+    # cut-back follows in sub-steps (it stopped at ~16 % before; realization 3 of the smoke
+    # ensemble jams instead, tests/test_stepctl.py)
+    "bare_cores": ["binder.thickness_ratio=0.0"],
+    # a virtual stiffness 1e12 below the binder's: rattlers held by virtual bars only, which flew
+    # across the box in one step before the cut-back; in sub-steps they stay in it
+    "kv_1e-12": ["materials.virtual_stiffness_N_per_mm=2e-12"],
     "reference": [],
     # core : virtual 1e9 and 1e17 with real core contacts (a massless binder, E = eta = 0, lets the
     # cores meet: 26 % core bars at the end): ks pi Ric^2 = 3.2e6 N/mm against kv = 2e-3 N/mm,
@@ -121,11 +128,6 @@ FAIL = {
     # 6 mm in one step: refused before any work, naming the key and the largest dt that works
     "piston_one_step": (["compaction.velocity_mm_s=3e4"], 2, ["compaction.dt_s", "piston step"]),
     "no_travel": (["compaction.displacement_mm=0"], 2, ["compaction.displacement_mm"]),
-    # bare rigid cores jam under the piston at ~16 %: the frictionless rigid skeleton can only
-    # give way by particles jumping past each other, which one linearised step cannot follow
-    "bare_cores": (["binder.thickness_ratio=0.0"], 1, ["moved more than", "radius", "step"]),
-    # a virtual stiffness 1e12 below the binder's leaves rattlers that fly across the box
-    "kv_1e-12": (["materials.virtual_stiffness_N_per_mm=2e-12"], 1, ["moved more than", "virtual"]),
     # 20 : 1 at the smoke target porosity: stage 1 cannot remove enough particles
     "size_ratio_20": (["grading.diameters_mm=[6.0,0.3]", "grading.fractions=[0.5,0.5]"], 2,
                       ["packing.target_porosity"]),

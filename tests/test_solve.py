@@ -104,3 +104,60 @@ def test_refuses_a_layout_it_does_not_handle():
     A[2, 1] = A[1, 2] = 1.0  # hb = 1 would split particle pairs: x of 1 coupled to y of 0 only
     with pytest.raises(ValueError, match="two dofs"):
         band_cholesky(_to_band(A, 1), 4, 1, PIVOT_RTOL, first)
+
+
+def _random_block_spd(nodes, m, dim, rng, density=0.5):
+    """SPD with ``dim x dim`` blocks k n n^T (a lattice in ``dim`` dimensions) plus supports."""
+    n = dim * nodes
+    A = np.zeros((n, n))
+    for a in range(nodes):
+        for b in range(max(0, a - m), a):
+            if rng.random() < density:
+                v = rng.normal(size=dim)
+                v /= np.linalg.norm(v)
+                blk = np.exp(rng.normal()) * np.outer(v, v)
+                for r, c, sg in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
+                    A[dim * r : dim * r + dim, dim * c : dim * c + dim] += sg * blk
+    return A + 0.1 * np.eye(n)
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+@pytest.mark.parametrize("nodes,m", [(1, 0), (7, 2), (25, 6)])
+def test_dim_blocks_match_dense(dim, nodes, m):
+    """The profile Cholesky in dim x dim blocks (the general kernel for dim != 2, the 2 x 2
+    register kernel for dim = 2) solves like numpy on lattice matrices of 1, 2 and 3 dofs a node."""
+    rng = np.random.default_rng(10 * dim + nodes)
+    n, hb = dim * nodes, dim * m + dim - 1
+    A = _random_block_spd(nodes, m, dim, rng)
+    ab = _to_band(A, hb)
+    first = np.zeros(n, np.int64)
+    assert band_cholesky(ab, n, hb, PIVOT_RTOL, first, dim) == -1
+    assert np.all(first % dim == 0)  # each node's rows start at a node boundary
+    b = rng.normal(size=n)
+    x = b.copy()
+    band_solve(ab, n, hb, x, first)
+    # round-off with margin: the 0.1 shift keeps the condition number below ~1e3
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+
+
+def test_general_blocks_equal_the_2x2_kernel():
+    """The general kernel with dim = 2 gives the 2 x 2 kernel's factor to round-off (the sums run
+    in another order)."""
+    from kernels.solve import _cholesky_blocks
+
+    rng = np.random.default_rng(3)
+    A = _random_block_spd(20, 5, 2, rng)
+    hb = 2 * 5 + 1
+    a1, a2 = _to_band(A, hb), _to_band(A, hb)
+    f1, f2 = np.zeros(40, np.int64), np.zeros(40, np.int64)
+    assert band_cholesky(a1, 40, hb, PIVOT_RTOL, f1, 2) == -1
+    assert _cholesky_blocks(a2, 40, hb, PIVOT_RTOL, f2, 2) == -1
+    np.testing.assert_array_equal(f1, f2)
+    np.testing.assert_allclose(a1, a2, rtol=1e-12, atol=1e-14)
+
+
+def test_general_blocks_find_a_mechanism():
+    """A node with no stiffness in one direction fails the pivot test at its row (dim = 3)."""
+    A = np.eye(6)
+    A[5, 5] = 0.0  # node 1 has no z stiffness
+    assert band_cholesky(_to_band(A, 5), 6, 5, PIVOT_RTOL, np.zeros(6, np.int64), 3) == 5
