@@ -13,14 +13,12 @@ Every kernel here is a jitted scalar (``@njit(cache=True)``) so that the bar law
 that only tests use (lens area, cusp area, margins, cap, raw and cold contact length, an array
 wrapper) are thin Python over these kernels in ``tests/naive.py``.
 
-Two evaluations of the lens and the cusp construction coexist, on purpose: the angle solve
-(``_frame``, ``_pieces``, ``_solve_angle``, ``_raw_contact``) advances sines and cosines by addition
-formulas and calls no trigonometric function per iteration; the envelope search (``lens_geometry``,
-``_cusp``, ``_margin``, ``_margin_root``, ``_length_and_slope``, ``_capped_branch``) is written with
-plain trigonometry. They agree to round-off, not bit for bit (``_frame``'s ``h = sqrt(p) (0.5 / d)``
-is not ``sqrt(p) / (2 d)``), and the envelope search sets ``lc`` (so the bar force) in the
-envelope regime, so they are kept apart until a change of the bar forces in the last bits is
-accepted (docs/model-contact.md).
+The lens has one evaluation, ``_frame`` (``lens_geometry`` returns its first values). The cusp
+construction on it is evaluated two ways, on purpose: the angle solve (``_pieces``, ``_solve_angle``,
+``_raw_contact``) advances sines and cosines by addition formulas and calls no trigonometric
+function per iteration; the envelope search (``_cusp``, ``_margin``, ``_margin_root``,
+``_length_and_slope``, ``_capped_branch``), run once per pair of radius classes, is written with
+plain trigonometry; the tests hold the two to round-off of each other (docs/model-contact.md).
 
 Regimes (all continuous in ``d_mm``):
 
@@ -123,14 +121,11 @@ def lens_geometry(d_mm, r1_mm, r2_mm):
     Notes
     -----
     ``h`` comes from Heron's formula with the factor ``r1 + r2 - d`` taken directly, so a tiny
-    overlap does not lose digits in ``r1^2 - a^2``.
+    overlap does not lose digits in ``r1^2 - a^2``. These are the first values of :func:`_frame`,
+    the one evaluation of the lens that the angle solve and the envelope search share.
     """
-    d, r1, r2 = d_mm, r1_mm, r2_mm
-    p = (r1 + r2 + d) * (d + r2 - r1) * (d + r1 - r2) * (r1 + r2 - d)
-    h = math.sqrt(max(p, 0.0)) / (2.0 * d)
-    a = (d * d + (r1 - r2) * (r1 + r2)) / (2.0 * d)
-    b = (d * d - (r1 - r2) * (r1 + r2)) / (2.0 * d)  # d - a, computed without cancellation
-    return math.atan2(h, a), math.atan2(h, b), h, a
+    th1, th2, h, a = _frame(d_mm, r1_mm, r2_mm)[:4]
+    return th1, th2, h, a
 
 
 @njit(cache=True)
@@ -278,14 +273,13 @@ def _frame(d, r1, r2):
     ``c1 = cos th1 ~ a / r1`` (likewise for th2 at centre j, ``b = d - a``), ``sS, cS`` the sine
     and cosine of ``S = th1 + th2`` and ``inv_d = 1 / d``. Every angle the construction needs is
     then ``th + k w / 2``, whose sine and cosine follow from those of ``w / 2`` by the addition
-    formulas: an iteration of the angle solve costs no trigonometric call. The values are those of
-    ``lens_geometry`` to round-off (not bit for bit), with one division by ``d`` and one for both
-    normalisations.
+    formulas: an iteration of the angle solve costs no trigonometric call. One division by ``d``
+    and one for both normalisations. ``lens_geometry`` is its first four values.
     """
     inv_d = 1.0 / d
     half = 0.5 * inv_d
     dm = (r1 - r2) * (r1 + r2)
-    p = (r1 + r2 + d) * (d + r2 - r1) * (d + r1 - r2) * (r1 + r2 - d)  # Heron, as lens_geometry
+    p = (r1 + r2 + d) * (d + r2 - r1) * (d + r1 - r2) * (r1 + r2 - d)  # Heron
     h = math.sqrt(max(p, 0.0)) * half
     a = (d * d + dm) * half
     b = (d * d - dm) * half  # d - a, computed without cancellation
