@@ -29,10 +29,14 @@ for name, sets in cases:
         run = pd.read_parquet(f"{out}/runs.parquet").iloc[0]
     except Exception:
         run = None
-    if r.exit_code == 0:
-        what = f"clean: {run.n_particles} particles, core/binder/none at end from steps"
+    if r.exit_code == 0 and run.status == "jammed":
+        what = f"ends jammed at {run.final_compaction_degree:.2%} (exit 0): {run.error.removeprefix('Jammed: ')}"
+        figs = f"- | - | {run.wall_s:.2f}"
+    elif r.exit_code == 0:
         st = pd.read_parquet(f"{out}/steps.parquet").iloc[-1]
         what = f"runs clean; end shares core/binder/none {st.frac_core:.2f}/{st.frac_binder:.2f}/{st.frac_none:.2f}, max core overlap {run.max_core_overlap_mm:.3g} mm"
+        cut = f", {run.cutbacks} cut-backs (shortest step {run.min_dt_s:.3g} s)" if run.cutbacks else ""
+        what += cut
         figs = f"{run.steps} | {run.max_residual:.1e} | {run.wall_s:.2f}"
     else:
         msg = r.output.strip().removeprefix("error: ").split(" (tables in")[0]
