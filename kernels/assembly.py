@@ -77,7 +77,8 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
 def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k, ab, g):
     """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g`` (Eq. 2-7).
 
-    ``x0`` and ``u`` are ``(n, D)``: the positions at the step start and the step's increments.
+    ``x0`` and ``u`` are ``(n, 2)``: the positions at the step start and the step's increments
+    (:func:`assemble_nd` takes any dimension ``D``).
     Degrees of freedom are numbered by the band order ``perm``: particle ``i`` owns rows
     ``D perm[i] + a`` for its axes ``a``. ``ab`` is the lower band (``ab[r, hb - k] = K[r, r - k]``,
     kernels.solve) and must have ``hb + 1`` columns. ``virtual`` (``(n, D)``, kernels.records.Contacts)
@@ -92,28 +93,8 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
     angle solve starts from their first-order prediction and overwrites them. The result does not
     depend on them (to the 1e-12 of the angle solve), only the cost of the solve.
     """
-    n = x0.shape[0]
-    dim = x0.shape[1]
-    ndof = dim * n
     kv = materials.kv
-    for r in range(ndof):
-        g[r] = 0.0
-    if with_k:
-        for r in range(ndof):
-            for k in range(hb + 1):
-                ab[r, k] = 0.0
-    for i in range(n):
-        p = dim * perm[i]
-        for a in range(dim):
-            g[p + a] += particles.fext[i, a]
-            # virtual wall bars (kernels.verification.virtual_wall_bars): kv, no stored load
-            if virtual[i, a] >= 0:
-                g[p + a] -= kv * u[i, a]
-                if with_k:
-                    ab[p + a, hb] += kv
-    if dim != 2:
-        _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g)
-        return
+    _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, ab, g)
     # the planar lattice, written out with the records' arrays as locals: the hot path of stage 2
     bar_i = bars.i
     bar_j = bars.j
@@ -187,6 +168,37 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
         ab[lo, hb - (lo - hi - 1)] -= kxy
         ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
         ab[lo + 1, hb - (lo - hi)] -= kyy
+
+
+@njit(cache=True)
+def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, ab, g):
+    """Start the assembly: zero ``g`` (and ``ab``), add the loads and the virtual wall bars."""
+    n = x0.shape[0]
+    dim = x0.shape[1]
+    ndof = dim * n
+    for r in range(ndof):
+        g[r] = 0.0
+    if with_k:
+        for r in range(ndof):
+            for k in range(hb + 1):
+                ab[r, k] = 0.0
+    for i in range(n):
+        p = dim * perm[i]
+        for a in range(dim):
+            g[p + a] += particles.fext[i, a]
+            # virtual wall bars (kernels.verification.virtual_wall_bars): kv, no stored load
+            if virtual[i, a] >= 0:
+                g[p + a] -= kv * u[i, a]
+                if with_k:
+                    ab[p + a, hb] += kv
+
+
+@njit(cache=True)
+def assemble_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k,
+                ab, g):  # fmt: skip
+    """:func:`assemble` for positions of any dimension ``D`` (``D x D`` blocks)."""
+    _loads_and_wall_bars(x0, u, perm, hb, particles, materials.kv, virtual, with_k, ab, g)
+    _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g)
 
 
 @njit(cache=True)
@@ -294,8 +306,9 @@ def assemble_lattice(pos, u, edge_i, edge_j, perm, hb, particles, materials, dt,
         virtual = np.full((n, dim), NO_WALL, np.int64)
     ab = np.zeros((dim * n, hb + 1))
     g = np.zeros(dim * n)
-    assemble(pos, u, bars, ne, np.asarray(perm, np.int64), int(hb), particles, materials, float(dt),
-             virtual, frozen, True, ab, g)  # fmt: skip
+    kernel = assemble if dim == 2 else assemble_nd
+    kernel(pos, u, bars, ne, np.asarray(perm, np.int64), int(hb), particles, materials, float(dt),
+           virtual, frozen, True, ab, g)  # fmt: skip
     return ab, g, bars
 
 

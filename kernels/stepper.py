@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from kernels.assembly import assemble, constrain
+from kernels.assembly import assemble, assemble_nd, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import NO_WALL
@@ -221,8 +221,12 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, cont
         # slope jumps, and Newton can cycle across the kink. After FREEZE_AFTER iterations the
         # types are frozen for the rest of the step; they are reassigned after the step (2.2.3).
         frozen = it >= FREEZE_AFTER
-        assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual, frozen,
-                 True, ab, g)
+        if dim == 2:  # the planar lattice written out; D x D blocks otherwise
+            assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
+                     frozen, True, ab, g)
+        else:
+            assemble_nd(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
+                        frozen, True, ab, g)
         state.assemblies[0] += 1
         kd = 0.0
         for r in range(ndof):
