@@ -465,6 +465,9 @@ def run_steps(
                 if sep <= ctol:
                     failure.particle[0] = bi
                     failure.other[0] = bj
+                    for i in range(n):  # no increment was tried
+                        for a in range(dim):
+                            u[i, a] = 0.0
                     _record_failure(failure, step, t_new, u, nb)
                     return COINCIDENT  # the state at the step start: no sub-step mends it
             _copy_2d(sup, saved_sup)

@@ -388,3 +388,17 @@ def test_general_dimension_assembly_equals_the_planar_one():
     np.testing.assert_allclose(K3[np.ix_(xy, xy)], K2, rtol=0, atol=1e-14 * np.abs(K2).max())
     np.testing.assert_allclose(g3[xy], g2, rtol=0, atol=1e-14 * np.abs(g2).max())
     assert np.all(K3[z] == 0.0) and np.all(g3[z] == 0.0)
+
+
+def test_two_centres_on_one_spot_stop_with_both_named():
+    """Two particles with one centre (cores passed through each other): the step stops at once,
+    naming both, and the failing lattice it hands over tried no increment."""
+    x = np.array([3.0, 3.0, 6.0, 4.5])
+    y = np.array([1.25, 1.25, 1.25, 3.6])
+    rp = np.full(4, 1.25)
+    p = Packing(x, y, 0.8 * rp, rp, 10.0, 10.0)
+    with pytest.raises(SimulationError, match="particles 0 and 1 share one centre") as err:
+        compact(make_cfg(), p)
+    snap = err.value.snapshot
+    parts = snap[snap.kind == "particle"]
+    assert len(parts) == 4 and (parts[["ux_mm", "uy_mm"]].to_numpy() == 0.0).all()
