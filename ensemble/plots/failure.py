@@ -59,10 +59,12 @@ def failure_figure(tables: Tables, case: str | None = None, realization: int | N
         gid="increments",
     )  # fmt: skip
     error = ""
+    status = "failed"
     if tables.runs is not None and "error" in tables.runs:
         r = tables.runs[(tables.runs["case"] == case) & (tables.runs["realization"] == realization)]
         if len(r):
             error = str(r["error"].iloc[0])
+            status = str(r["status"].iloc[0]) if "status" in r else status
     named = _named_particle(error)
     if named is not None and named in parts.index:
         p = parts.loc[named]
@@ -70,8 +72,9 @@ def failure_figure(tables: Tables, case: str | None = None, realization: int | N
     ax.set_title(f"the failing step, compaction degree {100 * degree:.3f} %", fontsize=10)
     label = f"{_case_label(tables, case)}, " if case else ""
     lattice_legend_and_title(
-        fig, 1, f"{tables.scene}: {label}realization {realization} failed",
-        _wrap(error.replace("SimulationError: ", ""), 64) + "\n(arrows: the increments the step tried, to scale)",
+        fig, 1, f"{tables.scene}: {label}realization {realization} {status}",
+        _wrap(error.replace("SimulationError: ", "").replace("Jammed: ", ""), 64)
+        + "\n(arrows: the increments the step tried, to scale)",
     )  # fmt: skip
     return fig
 
