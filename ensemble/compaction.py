@@ -250,9 +250,11 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         """Step ``k``, and the compaction degree at its end (time ``t`` in ticks, default k)."""
         return f"step {k} (compaction degree {(k if t is None else t) * dz / h0:.4%})"
 
-    def failed(message: str) -> SimulationError:
-        """The error with what the realization did up to the failure (docs/robustness.md): the
-        steps recorded so far and the particles and bars of the failing step."""
+    def failed(message: str, kind: type[SimulationError] = SimulationError,
+               ended_at: float | None = None) -> SimulationError:  # fmt: skip
+        """The error (``kind``) with what the realization did up to the failure
+        (docs/robustness.md): the steps recorded so far and the particles and bars of the failing
+        step; its ``degree`` is ``ended_at``, else the one the failing step was to reach."""
         done = int(np.searchsorted(schedule.record_t, state.t[0], side="right"))
         steps = _steps_frame(cfg, packing, rec[:done], dt, h0, width)
         degree = float(failure.t[0]) * dz / h0 if np.isfinite(failure.t[0]) else float(state.t[0]) * dz / h0
@@ -263,7 +265,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         snap.loc[part, "ux_mm"] = failure.u[:, 0]
         snap.loc[part, "uy_mm"] = failure.u[:, 1]
         taken = pd.concat(snapshots, ignore_index=True) if snapshots else None
-        return SimulationError(message, steps=steps, snapshot=snap, snapshots=taken, degree=degree)
+        return kind(message, steps=steps, snapshot=snap, snapshots=taken,
+                    degree=degree if ended_at is None else ended_at)  # fmt: skip
 
     bar = None
     if progress:
@@ -318,13 +321,11 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             if code == S.DONE:
                 break
             if bare and _core_chain_spans(failure, lat.bars, contacts, rc):
-                err = failed("")
                 cause = _failure_message(code, failure, cfg, pos, rp, where, lat.bars, advice=False)
-                raise Jammed(
+                raise failed(
                     "a chain of bare cores spans the sample from the piston to the floor, and the "
                     f"compaction cannot go on: {cause}",
-                    steps=err.steps, snapshot=err.snapshot, snapshots=err.snapshots,
-                    degree=float(state.t[0]) * dz / h0,
+                    Jammed, ended_at=float(state.t[0]) * dz / h0,  # the last step it reached
                 )  # fmt: skip
             raise failed(_failure_message(code, failure, cfg, pos, rp, where, lat.bars))
     finally:

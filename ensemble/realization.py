@@ -98,20 +98,10 @@ def simulate_realization(
         steps = result.steps
         snapshots = result.snapshots
         run.update(result.summary)
-    except Jammed as exc:
-        # the physical end of bare rigid cores: a result up to where they jammed, not a failure
-        run["status"] = "jammed"
-        run["error"] = f"{type(exc).__name__}: {exc}"
-        steps = exc.steps if exc.steps is not None else steps
-        snapshots = exc.snapshots
-        failure = exc.snapshot
-        run["failure_degree"] = exc.degree
-        run["final_compaction_degree"] = exc.degree
-        if failure is not None:
-            failure.insert(0, "realization", int(realization))
-            failure.insert(0, "case", case)
     except (SimulationError, ConfigError, FloatingPointError, np.linalg.LinAlgError) as exc:
-        run["status"] = "failed"
+        # Jammed: the physical end of bare rigid cores, a result up to where they jammed
+        jammed = isinstance(exc, Jammed)
+        run["status"] = "jammed" if jammed else "failed"
         run["error"] = f"{type(exc).__name__}: {exc}"
         if isinstance(exc, SimulationError):
             # what stage 2 did up to the failure: its steps, and the lattice of the failing step
@@ -120,6 +110,8 @@ def simulate_realization(
             failure = exc.snapshot
             snapshots = exc.snapshots
             run["failure_degree"] = exc.degree
+            if jammed:
+                run["final_compaction_degree"] = exc.degree
         if failure is not None:
             failure.insert(0, "realization", int(realization))
             failure.insert(0, "case", case)
