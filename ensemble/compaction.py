@@ -62,6 +62,23 @@ class CompactionResult:
     summary: dict
 
 
+def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """The law and Coulomb coefficient of each wall of the box (left, right, floor, piston).
+
+    Coulomb friction with mu = 0 is the smooth wall, and runs as one: the same tables, bit for bit.
+    """
+    w = cfg.walls
+    laws, mus = [], []
+    for surface in ("side", "side", "floor", "piston"):
+        law = R.WALL_LAWS[getattr(w, surface)]
+        mu = float(getattr(w, f"{surface}_friction"))
+        if law == R.FRICTION and mu == 0.0:
+            law = R.SMOOTH
+        laws.append(law)
+        mus.append(mu if law == R.FRICTION else 0.0)
+    return tuple(laws), tuple(mus)
+
+
 def step_schedule(cfg: Config) -> tuple[int, float, float]:
     """Number of steps, piston step [mm] and the time step actually used [s].
 
@@ -221,7 +238,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         min_substep_ratio=float(c.min_substep_ratio),
         min_bracing=float(c.min_bracing),
     )
-    walls = R.box_walls(width, h0, dz)
+    walls = R.box_walls(width, h0, dz, *wall_laws(cfg))
     n_walls = len(walls.axis)
     schedule = R.Schedule(
         t_end=float(n_steps),
@@ -490,6 +507,9 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
     step = rec[:, S.R_STEP].astype(np.int64)
     n_walls = len(R.BOX_WALL_NAMES)
     reaction = {name: rec[:, S.R_WALLS + w] for w, name in enumerate(R.BOX_WALL_NAMES)}
+    # the walls' tangential forces on the packing: vertical (+ up) on the sides, horizontal (+ x)
+    # on the floor and the piston
+    shear = {name: rec[:, S.R_WALLS + 2 * n_walls + w] for w, name in enumerate(R.BOX_WALL_NAMES)}
     h = -rec[:, S.R_WALLS + n_walls + R.PISTON]  # the piston's plane is -y = offset
     nb = rec[:, S.R_NBARS].astype(np.int64)
     n_none = rec[:, S.R_NNONE].astype(np.int64)
@@ -524,6 +544,10 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
             "left_wall_reaction_N": left,
             "right_wall_reaction_N": right,
             "top_reaction_N": top,
+            "left_wall_shear_N": shear["left"],
+            "right_wall_shear_N": shear["right"],
+            "base_shear_N": shear["floor"],
+            "piston_shear_N": shear["piston"],
             "vertical_pressure_MPa": pv,
             "horizontal_pressure_MPa": ph,
             "base_pressure_MPa": base / (width * depth),

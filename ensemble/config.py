@@ -140,6 +140,26 @@ class CompactionConfig:
     min_bracing: float = 0.0
 
 
+# the contact laws a wall may follow along its plane (kernels.records.WALL_LAWS)
+WALL_LAW_NAMES = ("smooth", "fixed", "friction")
+
+
+@dataclass(frozen=True)
+class WallsConfig:
+    """What the container's surfaces do along their planes (docs/model.md, Wall laws).
+
+    ``smooth``: a roller (the normal only; today's default); ``fixed``: a touching node is held in
+    every direction while it touches; ``friction``: Coulomb with the coefficient ``*_friction``.
+    """
+
+    side: str = "smooth"
+    floor: str = "smooth"
+    piston: str = "smooth"
+    side_friction: float = 0.0
+    floor_friction: float = 0.0
+    piston_friction: float = 0.0
+
+
 @dataclass(frozen=True)
 class EnsembleConfig:
     realizations: int = 50
@@ -163,6 +183,7 @@ class Config:
     materials: MaterialsConfig = field(default_factory=MaterialsConfig)
     packing: PackingConfig = field(default_factory=PackingConfig)
     compaction: CompactionConfig = field(default_factory=CompactionConfig)
+    walls: WallsConfig = field(default_factory=WallsConfig)
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     sweep: dict[str, list] = field(default_factory=dict)
@@ -212,6 +233,9 @@ _NON_NEGATIVE = {
     "binder.binder_fraction",
     "output.snapshot_every",
     "compaction.min_bracing",
+    "walls.side_friction",
+    "walls.floor_friction",
+    "walls.piston_friction",
 }
 
 # Keys added after results were written, left out of the resolved config while at their default:
@@ -224,6 +248,13 @@ _OMITTED_AT_DEFAULT = {
     # a realization whose first fall reaches the target is the same with any number of falls
     ("packing", "max_falls"): 10,
     ("compaction", "min_bracing"): 0.0,
+    # smooth walls are the walls of every run before the wall laws
+    ("walls", "side"): "smooth",
+    ("walls", "floor"): "smooth",
+    ("walls", "piston"): "smooth",
+    ("walls", "side_friction"): 0.0,
+    ("walls", "floor_friction"): 0.0,
+    ("walls", "piston_friction"): 0.0,
 }
 
 
@@ -400,6 +431,11 @@ def validate(cfg: Config) -> Config:
             "compaction.min_bracing", c.min_bracing,
             "must be below 0.5 (the bracing of bars in every direction); 0 turns it off",
         )  # fmt: skip
+    w = cfg.walls
+    for surface in ("side", "floor", "piston"):
+        law = getattr(w, surface)
+        if law not in WALL_LAW_NAMES:
+            raise ConfigError(f"walls.{surface}", law, f"must be one of {', '.join(map(repr, WALL_LAW_NAMES))}")
     o = cfg.output
     for i, x in enumerate(o.snapshots_at):
         if not 0.0 <= x <= 1.0:
@@ -489,12 +525,14 @@ def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
         if f.name == "sweep":
             continue
         sec = getattr(cfg, f.name)
-        out[f.name] = {
+        table = {
             k: (list(v) if isinstance(v, tuple) else v)
             for k, v in dataclasses.asdict(sec).items()
             if v is not None
             and not ((f.name, k) in _OMITTED_AT_DEFAULT and v == _OMITTED_AT_DEFAULT[(f.name, k)])
         }
+        if table or f.name != "walls":  # a section that is all defaults of a later issue is left out
+            out[f.name] = table
     if with_sweep and cfg.sweep:
         out["sweep"] = {k: list(v) for k, v in cfg.sweep.items()}
     return out

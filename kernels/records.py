@@ -25,8 +25,11 @@ import numpy as np
 # no wall: a free degree of freedom (Contacts.support, Contacts.virtual)
 NO_WALL = -1
 
-# wall laws (Walls.law); the tangential laws of the container are the wall-laws issue
+# wall laws (Walls.law, docs/model.md "Wall laws"): what a wall does along its plane
 SMOOTH = 0  # a roller: the wall holds the normal degree of freedom only
+FIXED = 1  # the touching node is also held along the wall, while it touches (section 2.2.2)
+FRICTION = 2  # Coulomb: held along the wall while |T| <= mu N, sliding with |T| = mu N otherwise
+WALL_LAWS = {"smooth": SMOOTH, "fixed": FIXED, "friction": FRICTION}
 
 # the walls of the 2D box, in table order (Walls rows, reaction columns of the record buffer)
 LEFT = 0
@@ -84,7 +87,8 @@ class Walls(NamedTuple):
     sign: np.ndarray  # (W,) float64, +1 or -1
     offset: np.ndarray  # (W,) float64 [mm] at t = 0
     rate: np.ndarray  # (W,) float64 [mm per tick]
-    law: np.ndarray  # (W,) int64 (SMOOTH)
+    law: np.ndarray  # (W,) int64: SMOOTH, FIXED or FRICTION
+    mu: np.ndarray  # (W,) float64: the Coulomb coefficient of a FRICTION wall
 
 
 class Lattice(NamedTuple):
@@ -105,16 +109,22 @@ class Contacts(NamedTuple):
     """Particle-wall contacts: the state of the boundary conditions (section 2.2.2-2.2.3).
 
     A supported degree of freedom follows its wall's normal law: its increment is prescribed so that
-    the rim sits on the wall. Contacts persist from step to step; the verifications add and release
-    them.
+    the rim sits on the wall. On a FIXED or FRICTION wall the touching particle also has a
+    tangential contact on each other axis: held (``support`` names the wall, the increment is
+    prescribed: it sticks) or, on a FRICTION wall, sliding (``slip`` is its direction, and the wall
+    pushes back with ``mu N``). Contacts persist from step to step; the verifications add and release
+    them (kernels.verification).
     """
 
     support: np.ndarray  # (n, D) int64: the wall holding axis a of particle i, or NO_WALL
     prescribed: np.ndarray  # (n, D) float64: the step's increment of a supported axis [mm]
+    tangent: np.ndarray  # (n, D) int64: the wall whose tangential law acts on axis a, or NO_WALL
+    slip: np.ndarray  # (n, D) float64: 0 sticking, +1 / -1 sliding along +a / -a
     virtual: np.ndarray  # (n, D) int64: the wall of a virtual wall bar on axis a, or NO_WALL
     hold_until: np.ndarray  # (n,) float64: time [ticks] until which a caught support is held
     released: np.ndarray  # (n,) int64: releases of particle i within the current step
     reaction: np.ndarray  # (W,) float64: each wall's normal reaction at the last record [N]
+    shear: np.ndarray  # (W, D) float64: each wall's tangential force on the particles, by axis [N]
 
 
 class Bars(NamedTuple):
@@ -139,7 +149,8 @@ class Work(NamedTuple):
     du: np.ndarray  # (ndof,) Newton correction
     fixed: np.ndarray  # (ndof,) bool: prescribed degrees of freedom
     fixed_f: np.ndarray  # (ndof,) bool: the ones the factor was made with
-    has_factor: np.ndarray  # (1,) bool: abf holds a factor
+    has_factor: np.ndarray  # (1,) bool: the factor buffer holds a factor
+    swapped: np.ndarray  # (1,) bool: ab and abf exchanged roles (the factor is in ab)
 
 
 class Predictor(NamedTuple):
@@ -201,17 +212,20 @@ class Failure(NamedTuple):
     nbars: np.ndarray  # the bars of the failed step (Bars holds them)
 
 
-def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float) -> Walls:
+def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float,
+              laws=(SMOOTH, SMOOTH, SMOOTH, SMOOTH), mu=(0.0, 0.0, 0.0, 0.0)) -> Walls:  # fmt: skip
     """The 2D box: side walls at 0 and ``width``, the floor at 0, the piston at ``height``.
 
-    The piston moves down by ``piston_rate_mm`` each tick.
+    The piston moves down by ``piston_rate_mm`` each tick. ``laws`` and ``mu``: per wall, in table
+    order (left, right, floor, piston).
     """
     return Walls(
         axis=np.array([0, 0, 1, 1], np.int64),
         sign=np.array([1.0, -1.0, 1.0, -1.0]),
         offset=np.array([0.0, -float(width_mm), 0.0, -float(height_mm)]),
         rate=np.array([0.0, 0.0, 0.0, float(piston_rate_mm)]),
-        law=np.full(4, SMOOTH, np.int64),
+        law=np.array(laws, np.int64),
+        mu=np.array(mu, np.float64),
     )
 
 
@@ -223,6 +237,9 @@ def new_contacts(n: int, dim: int, n_walls: int) -> Contacts:
         hold_until=np.zeros(n),
         released=np.zeros(n, np.int64),
         reaction=np.zeros(n_walls),
+        shear=np.zeros((n_walls, dim)),
+        tangent=np.full((n, dim), NO_WALL, np.int64),
+        slip=np.zeros((n, dim)),
     )
 
 
@@ -249,6 +266,7 @@ def new_work(ndof: int, hb: int) -> Work:
         fixed=np.zeros(ndof, np.bool_),
         fixed_f=np.zeros(ndof, np.bool_),
         has_factor=np.zeros(1, np.bool_),
+        swapped=np.zeros(1, np.bool_),
     )
 
 

@@ -21,11 +21,12 @@ from numba import njit
 from kernels.assembly import assemble, assemble_nd, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
-from kernels.records import NO_WALL
+from kernels.records import FRICTION, NO_WALL
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
 from kernels.verification import (
     assign_supports,
     box_bounds,
+    friction_loads,
     push_apart_core_overlaps,
     reactions,
     refresh_supports,
@@ -90,7 +91,8 @@ CONVERGED = 0
 NEWTON_SINGULAR = 1
 NEWTON_FAILED = 2
 
-# columns of the record buffer: scalars, then each wall's normal reaction and its offset
+# columns of the record buffer: scalars, then each wall's normal reaction, its offset and its
+# tangential force along the next axis ((axis + 1) mod D: the one tangential axis in 2D)
 R_STEP = 0
 R_T = 1  # time [ticks]
 R_NBARS = 2
@@ -101,12 +103,12 @@ R_NEWTON = 6
 R_RES = 7
 R_RETRI = 8
 R_TENSION = 9
-R_WALLS = 10  # reaction of wall w in column R_WALLS + w, its offset in R_WALLS + W + w
+R_WALLS = 10  # reaction of wall w in column R_WALLS + w, offset R_WALLS + W + w, shear R_WALLS + 2W + w
 
 
 def record_columns(n_walls: int) -> int:
     """Width of the record buffer for ``n_walls`` walls."""
-    return R_WALLS + 2 * n_walls
+    return R_WALLS + 3 * n_walls
 
 
 # Newton predictor candidates, from the free increments u_n (row 0 of the history), u_(n-1), ...:
@@ -152,6 +154,16 @@ def _predict(h, wts, i, a, kind):
 
 
 @njit(cache=True)
+def _same_slip(slip, saved):
+    """True when every tangential contact slides (or sticks) as in ``saved``."""
+    for i in range(slip.shape[0]):
+        for a in range(slip.shape[1]):
+            if slip[i, a] != saved[i, a]:
+                return False
+    return True
+
+
+@njit(cache=True)
 def _same_supports(support, saved):
     """True when every axis of every particle has the supports ``saved`` (their increments follow)."""
     for i in range(support.shape[0]):
@@ -162,7 +174,8 @@ def _same_supports(support, saved):
 
 
 @njit(cache=True)
-def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, contacts, work, state):
+def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls, contacts, work,
+            state, friction):  # fmt: skip
     """Newton-Raphson on the step's increments ``u`` (n, D); returns (status, iterations or row,
     residual, fref, relative correction).
 
@@ -176,7 +189,9 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, cont
 
     ``work.ab`` receives the tangent of each iterate; its factor is kept in ``work.abf``
     (``has_factor``, supports ``fixed_f``) across iterations and steps, for the corrections of
-    MAX_CHEAP.
+    MAX_CHEAP (the two exchange roles at each factorisation: ``work.swapped``). With ``friction``
+    the Coulomb forces of the sliding wall contacts join the nodal forces of each iterate
+    (kernels.verification.friction_loads).
     """
     n = x0.shape[0]
     dim = x0.shape[1]
@@ -186,8 +201,10 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, cont
     tol = numerics.tol
     max_it = numerics.max_newton
     fext = particles.fext
-    ab = work.ab
-    abf = work.abf
+    # The tangent is factored in place and the two buffers exchange roles (no copy of the band):
+    # ``ab`` receives the next assembly, ``abf`` holds the factor at hand.
+    ab = work.abf if work.swapped[0] else work.ab
+    abf = work.ab if work.swapped[0] else work.abf
     g = work.g
     du = work.du
     fixed = work.fixed
@@ -228,6 +245,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, cont
             assemble_nd(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
                         frozen, True, ab, g)
         state.assemblies[0] += 1
+        if friction:
+            friction_loads(g, perm, walls, contacts)
         kd = 0.0
         for r in range(ndof):
             if not fixed[r]:
@@ -273,9 +292,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, cont
             cheap += 1  # only the correction test is left: the factor at hand will do
         else:
             constrain(ab, hb, g, fixed)
-            for r in range(ndof):
-                for k in range(hb + 1):
-                    abf[r, k] = ab[r, k]
+            ab, abf = abf, ab
+            work.swapped[0] = not work.swapped[0]
             bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
             state.factorisations[0] += 1
             if bad >= 0:
@@ -367,6 +385,12 @@ def run_steps(
     x0 = np.empty((n, dim))
     u = np.empty((n, dim))
     saved_sup = np.empty((n, dim), np.int64)
+    saved_tan = np.empty((n, dim), np.int64)
+    saved_slip = np.empty((n, dim))
+    friction = False
+    for w in range(walls.law.shape[0]):
+        if walls.law[w] == FRICTION and walls.mu[w] > 0.0:
+            friction = True
     lo = np.empty(dim)
     hi = np.empty(dim)
     counts = np.zeros(4, np.int64)
@@ -381,6 +405,7 @@ def run_steps(
     # them)
     u1 = np.empty((n, dim))
     sup1 = np.empty((n, dim), np.int64)
+    slip1 = np.empty((n, dim))
     g1 = np.empty(dim * n)
     ne = lattice.edge_i.shape[0]
     bn1 = np.empty(ne)
@@ -436,6 +461,8 @@ def run_steps(
         if step == 1:
             assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
         _copy_2d(saved_sup, sup)
+        _copy_2d(saved_tan, contacts.tangent)
+        _copy_2d(saved_slip, contacts.slip)
         for i in range(n):
             saved_hold[i] = contacts.hold_until[i]
         cutoff = numerics.cutoff
@@ -471,6 +498,8 @@ def run_steps(
                     _record_failure(failure, step, t_new, u, nb)
                     return COINCIDENT  # the state at the step start: no sub-step mends it
             _copy_2d(sup, saved_sup)
+            _copy_2d(contacts.tangent, saved_tan)
+            _copy_2d(contacts.slip, saved_slip)
             refresh_supports(x0, rp, walls, off_new, contacts)
             status = CONVERGED
             changes = 0
@@ -484,7 +513,7 @@ def run_steps(
             its = 0
             for vl in range(numerics.max_verify + 1):
                 virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts)
-                if have_first and _same_supports(sup, sup1):
+                if have_first and _same_supports(sup, sup1) and _same_slip(contacts.slip, slip1):
                     # The verifications put back the supports of the first solve (a support
                     # released for tension and caught crossing again): the first solution is the
                     # solution of this problem, already converged. Take it back instead of
@@ -499,8 +528,8 @@ def run_steps(
                 else:
                     # a re-solve after a support change starts from the last solution
                     status, its, res, fref, drel = _newton(
-                        x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, contacts,
-                        work, state,
+                        x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls,
+                        contacts, work, state, friction,
                     )
                     if status == NEWTON_SINGULAR:
                         break
@@ -514,6 +543,7 @@ def run_steps(
                         have_first = True
                         _copy_2d(u1, u)
                         _copy_2d(sup1, sup)
+                        _copy_2d(slip1, contacts.slip)
                         g1[:] = work.g
                         bn1[:nb] = bars.force[:nb]
                         bt1[:nb] = bars.law[:nb]
@@ -523,7 +553,7 @@ def run_steps(
                 changes = verify_supports(
                     x0, u, rp, walls, off_new, t_new, work.g, lattice.perm, materials.wall_strength,
                     numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, HOLD_TICKS,
-                    HOLD_SHARE * fref,
+                    HOLD_SHARE * fref, friction,
                 )
                 if changes == 0:
                     break
@@ -563,6 +593,8 @@ def run_steps(
                 # cut-back: the same step again as a sub-step of half the size, from the same
                 # state (positions, supports, holds, predictor and bar states are as they were)
                 _copy_2d(sup, saved_sup)
+                _copy_2d(contacts.tangent, saved_tan)
+                _copy_2d(contacts.slip, saved_slip)
                 for i in range(n):
                     contacts.hold_until[i] = saved_hold[i]
                 work.has_factor[0] = False
@@ -643,6 +675,7 @@ def run_steps(
             for w in range(n_walls):
                 rec[rk, R_WALLS + w] = contacts.reaction[w]
                 rec[rk, R_WALLS + n_walls + w] = off_new[w]
+                rec[rk, R_WALLS + 2 * n_walls + w] = contacts.shear[w, (walls.axis[w] + 1) % dim]
             rk += 1
         if sk < nstop and schedule.stop_t[sk] <= t_new:
             return STOP

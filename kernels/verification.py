@@ -5,7 +5,10 @@ The container is a table of walls (:class:`kernels.records.Walls`): the plane of
 contact (:class:`kernels.records.Contacts`) holds the wall-normal degree of freedom of the particle
 (a roller, the "smooth" law): its increment is prescribed so that the rim sits on the wall (touching
 particles: zero; the piston: its step). Each degree of freedom takes at most one wall, the first in
-table order.
+table order. On a "fixed" or "friction" wall (``Walls.law``) the contact also holds the particle's
+other axes (tangential contacts: ``Contacts.tangent``): a sticking axis is a support with the wall's
+tangential motion (none) prescribed; on a friction wall an axis whose holding force passes
+``mu N`` slides instead, pushed back by ``mu N`` (docs/model.md, Wall laws).
 
 Every comparison with a wall is written on the side of the plane it stands for (``x - r <= offset +
 tol`` for a wall facing +x, ``x + r >= -offset - tol`` for one facing -x), so that a box's walls at 0
@@ -17,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from kernels.records import NO_WALL
+from kernels.records import FRICTION, NO_WALL, SMOOTH
 
 
 @njit(cache=True)
@@ -79,6 +82,74 @@ def assign_supports(x0, rp, walls, off_old, off_new, stol, contacts):
             if _touches(x0[i, a], rp[i], walls.sign[w], off_old[w], stol):
                 sup[i, a] = w
                 pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
+        for a in range(x0.shape[1]):
+            contacts.tangent[i, a] = NO_WALL
+            contacts.slip[i, a] = 0.0
+        for a in range(x0.shape[1]):
+            w = sup[i, a]
+            if w != NO_WALL and walls.axis[w] == a:
+                _add_tangents(i, w, walls, contacts)
+
+
+@njit(cache=True)
+def _add_tangents(i, w, walls, contacts):
+    """A contact of particle ``i`` with wall ``w`` of a FIXED or FRICTION law: it sticks on each
+    other axis that is free (held at its start position: the walls do not move along their
+    planes). Returns the axes added."""
+    if walls.law[w] == SMOOTH:
+        return 0
+    added = 0
+    for b in range(contacts.support.shape[1]):
+        if b == walls.axis[w] or contacts.support[i, b] != NO_WALL or contacts.tangent[i, b] != NO_WALL:
+            continue
+        contacts.support[i, b] = w
+        contacts.prescribed[i, b] = 0.0
+        contacts.tangent[i, b] = w
+        contacts.slip[i, b] = 0.0
+        added += 1
+    return added
+
+
+@njit(cache=True)
+def _release_tangents(i, w, contacts):
+    """Particle ``i`` left wall ``w``: its tangential contacts with it go too."""
+    for b in range(contacts.support.shape[1]):
+        if contacts.tangent[i, b] == w:
+            contacts.tangent[i, b] = NO_WALL
+            contacts.slip[i, b] = 0.0
+            if contacts.support[i, b] == w:
+                contacts.support[i, b] = NO_WALL
+
+
+@njit(cache=True, inline="always")
+def normal_force(i, w, walls, sup, g, p):
+    """The compressive force of wall ``w`` on particle ``i`` (its normal support's reaction
+    ``-g``, rows from ``p``), or 0 where ``w`` does not hold ``i`` or pulls on it."""
+    a = walls.axis[w]
+    if sup[i, a] != w:
+        return 0.0
+    nf = -g[p + a] if walls.sign[w] > 0.0 else g[p + a]
+    return nf if nf > 0.0 else 0.0
+
+
+@njit(cache=True)
+def friction_loads(g, perm, walls, contacts):
+    """Add the Coulomb force ``-slip mu N`` of every sliding tangential contact to ``g``.
+
+    ``N`` is the normal reaction of the same contact in the same iterate, so a Newton solve meets
+    ``|T| = mu N`` at convergence; the tangent leaves the coupling out (a modified Newton for these
+    rows, docs/model.md).
+    """
+    sup = contacts.support
+    tan = contacts.tangent
+    dim = sup.shape[1]
+    for i in range(sup.shape[0]):
+        p = dim * perm[i]
+        for b in range(dim):
+            w = tan[i, b]
+            if w == NO_WALL or sup[i, b] == w:
+                continue
+            g[p + b] -= contacts.slip[i, b] * walls.mu[w] * normal_force(i, w, walls, sup, g, p)
 
 
 @njit(cache=True)
@@ -91,12 +162,24 @@ def refresh_supports(x0, rp, walls, off_new, contacts):
     """
     sup = contacts.support
     pre = contacts.prescribed
+    tan = contacts.tangent
+    dim = x0.shape[1]
     for i in range(x0.shape[0]):
-        for a in range(x0.shape[1]):
+        for a in range(dim):
             pre[i, a] = 0.0
             w = sup[i, a]
-            if w != NO_WALL:
+            if w != NO_WALL and walls.axis[w] == a:
                 pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
+        # a touching particle of a FIXED or FRICTION wall sticks on the axes that came free; a
+        # sliding axis goes on sliding
+        for a in range(dim):
+            w = tan[i, a]
+            if w != NO_WALL and sup[i, walls.axis[w]] != w:
+                _release_tangents(i, w, contacts)
+        for a in range(dim):
+            w = sup[i, a]
+            if w != NO_WALL and walls.axis[w] == a:
+                _add_tangents(i, w, walls, contacts)
 
 
 @njit(cache=True)
@@ -127,7 +210,7 @@ def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
 @njit(cache=True)
 def verify_supports(
     x0, u, rp, walls, off_new, t_new, g, perm, strength, ftol, ctol, allow_release, contacts,
-    hold_ticks, hold_ftol,
+    hold_ticks, hold_ftol, friction,
 ):  # fmt: skip
     """Fig. 7a/b: release tensile supports, add supports where a particle crossed a wall.
 
@@ -140,7 +223,16 @@ def verify_supports(
     flip-flop. Such a particle is touching with (almost) zero force; it would be released and caught
     again at the next steps too, at two re-solves a time, so its support is held for ``hold_ticks``
     (``hold_until``, in time) unless its tension exceeds ``hold_ftol`` (a share of the reactions that
-    is no longer round-off of a zero-force contact). Returns the number of changes (0: accepted).
+    is no longer round-off of a zero-force contact). A released support takes its tangential
+    contacts with it, a new one adds them (:func:`_add_tangents`, holding the axes where the particle
+    was caught).
+
+    With ``friction`` (a FRICTION wall in the table), Coulomb's law is verified on each tangential
+    contact of a friction wall: a sticking axis whose holding force ``|T|`` passes ``mu N`` (plus
+    ``ftol``) slides, in the direction of the force that the hold resisted; a sliding axis that
+    moved back against its sliding direction (by more than ``ctol``) sticks. On the last loop
+    (``allow_release`` false) only crossings are acted on. Returns the number of changes (0:
+    accepted).
     """
     sup = contacts.support
     pre = contacts.prescribed
@@ -156,12 +248,31 @@ def verify_supports(
                 lim = strength + (hold_ftol if hold_ftol > ftol else ftol)
             for a in range(dim):
                 w = sup[i, a]
-                if w == NO_WALL:
+                if w == NO_WALL or walls.axis[w] != a:
                     continue
                 r = -g[p + a]
                 if (walls.sign[w] > 0.0 and r < -lim) or (walls.sign[w] < 0.0 and r > lim):
                     sup[i, a] = NO_WALL
                     released[i] += 1
+                    changes += 1
+                    _release_tangents(i, w, contacts)
+        if friction and allow_release:
+            tan = contacts.tangent
+            slip = contacts.slip
+            for b in range(dim):
+                w = tan[i, b]
+                if w == NO_WALL or walls.law[w] != FRICTION:
+                    continue
+                if sup[i, b] == w:  # sticking: the hold's force T against mu N
+                    t = -g[p + b]
+                    if abs(t) > walls.mu[w] * normal_force(i, w, walls, sup, g, p) + ftol:
+                        sup[i, b] = NO_WALL
+                        slip[i, b] = -1.0 if t > 0.0 else 1.0
+                        changes += 1
+                elif slip[i, b] * u[i, b] < -ctol:  # sliding, but it went back: it sticks
+                    sup[i, b] = w
+                    pre[i, b] = 0.0
+                    slip[i, b] = 0.0
                     changes += 1
         for a in range(dim):
             if sup[i, a] != NO_WALL:
@@ -174,6 +285,10 @@ def verify_supports(
                     sup[i, a] = w
                     pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
                     changes += 1
+                    if _add_tangents(i, w, walls, contacts) > 0:
+                        for b in range(dim):  # held where it was caught
+                            if contacts.tangent[i, b] == w and sup[i, b] == w:
+                                pre[i, b] = u[i, b]
                     if released[i] > 0:  # caught again after a release: keep it, hold it a while
                         released[i] = 2
                         hold_until[i] = t_new + hold_ticks
@@ -186,13 +301,19 @@ def reactions(g, perm, contacts, u, kv, walls):
     """Sum the wall reactions into ``contacts.reaction`` (compressive positive).
 
     Supports give ``-g``; a virtual wall bar gives ``-kv u`` (its spring force on the particle).
+    The tangential forces of the walls on the particles go into ``contacts.shear`` (W, D), by axis
+    (+ along the axis): a sticking contact's ``-g``, a sliding one's ``-slip mu N``.
     """
     out = contacts.reaction
+    shear = contacts.shear
     sup = contacts.support
     vir = contacts.virtual
+    tan = contacts.tangent
     dim = u.shape[1]
     for w in range(out.shape[0]):
         out[w] = 0.0
+        for a in range(dim):
+            shear[w, a] = 0.0
     for i in range(u.shape[0]):
         p = dim * perm[i]
         for a in range(dim):
@@ -205,10 +326,15 @@ def reactions(g, perm, contacts, u, kv, walls):
             w = sup[i, a]
             if w != NO_WALL:
                 r = -g[p + a]
-                if walls.sign[w] > 0.0:
+                if walls.axis[w] != a:
+                    shear[w, a] += r
+                elif walls.sign[w] > 0.0:
                     out[w] += r
                 else:
                     out[w] -= r
+            w = tan[i, a]
+            if w != NO_WALL and sup[i, a] != w:
+                shear[w, a] -= contacts.slip[i, a] * walls.mu[w] * normal_force(i, w, walls, sup, g, p)
 
 
 @njit(cache=True)
