@@ -154,6 +154,52 @@ def _predict(h, wts, i, a, kind):
 
 
 @njit(cache=True)
+def _woodbury(abf, hb, first, rows, wv, wz, wm, wr, x):
+    """``x = (K + U V^T)^-1 g`` from ``x = K^-1 g``: ``U`` the unit columns ``rows``, ``V^T`` the
+    rows ``wv``, ``abf`` the factor of ``K`` (Sherman-Morrison-Woodbury)."""
+    m = rows.shape[0]
+    ndof = x.shape[0]
+    for k in range(m):
+        for j in range(ndof):
+            wz[k, j] = 0.0
+        wz[k, rows[k]] = 1.0
+        band_solve(abf, ndof, hb, wz[k], first)
+    for k in range(m):
+        s = 0.0
+        for j in range(ndof):
+            s += wv[k, j] * x[j]
+        wr[k] = s
+        for q in range(m):
+            s = 1.0 if k == q else 0.0
+            for j in range(ndof):
+                s += wv[k, j] * wz[q, j]
+            wm[k, q] = s
+    # the m x m system by Gaussian elimination with partial pivoting
+    for c in range(m):
+        piv = c
+        for r in range(c + 1, m):
+            if abs(wm[r, c]) > abs(wm[piv, c]):
+                piv = r
+        if piv != c:
+            for q in range(m):
+                wm[c, q], wm[piv, q] = wm[piv, q], wm[c, q]
+            wr[c], wr[piv] = wr[piv], wr[c]
+        for r in range(c + 1, m):
+            f = wm[r, c] / wm[c, c]
+            for q in range(c, m):
+                wm[r, q] -= f * wm[c, q]
+            wr[r] -= f * wr[c]
+    for c in range(m - 1, -1, -1):
+        s = wr[c]
+        for q in range(c + 1, m):
+            s -= wm[c, q] * wr[q]
+        wr[c] = s / wm[c, c]
+    for k in range(m):
+        for j in range(ndof):
+            x[j] -= wz[k, j] * wr[k]
+
+
+@njit(cache=True)
 def _same_slip(slip, saved):
     """True when every tangential contact slides (or sticks) as in ``saved``."""
     for i in range(slip.shape[0]):
@@ -216,7 +262,37 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             fixed[p + a] = sup[i, a] != NO_WALL
             if fixed[p + a]:
                 u[i, a] = contacts.prescribed[i, a]
-    same = work.has_factor[0]  # the factor at hand was made with these supports
+    # Sliding wall contacts: the Coulomb force -slip mu N of axis b follows the normal reaction N of
+    # axis a, so the tangent gains row b += c K[a, :] (c = slip mu sign): not symmetric. The solve
+    # keeps the symmetric factor of K and adds the rank-m correction of Sherman-Morrison-Woodbury
+    # (Golub and Van Loan, Matrix Computations, 4th ed., 2.1.4), m = the sliding axes, so Newton
+    # keeps its quadratic convergence (docs/model.md, Wall laws).
+    nslip = 0
+    if friction:
+        for i in range(n):
+            for a in range(dim):
+                w = contacts.tangent[i, a]
+                if w != NO_WALL and sup[i, a] != w:
+                    nslip += 1
+    slip_b = np.empty(nslip, np.int64)  # the sliding row, the row of its normal, its wall
+    slip_a = np.empty(nslip, np.int64)
+    slip_w = np.empty(nslip, np.int64)
+    slip_s = np.empty(nslip)  # its direction
+    wv = np.zeros((nslip, ndof))  # V: the coupling rows c K[a, :] over the free columns
+    wz = np.zeros((nslip, ndof))  # Z = K^-1 U, U the unit columns of the sliding rows
+    wm = np.empty((nslip, nslip))
+    wr = np.empty(nslip)
+    k = 0
+    for i in range(n if nslip > 0 else 0):
+        for a in range(dim):
+            w = contacts.tangent[i, a]
+            if w != NO_WALL and sup[i, a] != w:
+                slip_b[k] = dim * perm[i] + a
+                slip_a[k] = dim * perm[i] + walls.axis[w]
+                slip_w[k] = w
+                slip_s[k] = contacts.slip[i, a]
+                k += 1
+    same = work.has_factor[0] and nslip == 0  # the factor at hand was made with these supports
     if same:
         for r in range(ndof):
             if fixed[r] != fixed_f[r]:
@@ -291,6 +367,16 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if same and res <= tol and cheap < MAX_CHEAP:
             cheap += 1  # only the correction test is left: the factor at hand will do
         else:
+            for k in range(nslip):  # the coupling rows, read before the constraints clear them
+                w = slip_w[k]
+                ra = slip_a[k]
+                nf = -g[ra] if walls.sign[w] > 0.0 else g[ra]
+                c = slip_s[k] * walls.mu[w] * walls.sign[w] if nf > 0.0 else 0.0
+                for j in range(ndof):
+                    wv[k, j] = 0.0
+                for j in range(max(0, ra - hb), min(ndof, ra + hb + 1)):
+                    if not fixed[j]:
+                        wv[k, j] = c * (ab[ra, hb - (ra - j)] if j <= ra else ab[j, hb - (j - ra)])
             constrain(ab, hb, g, fixed)
             ab, abf = abf, ab
             work.swapped[0] = not work.swapped[0]
@@ -306,6 +392,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         for r in range(ndof):
             du[r] = 0.0 if fixed[r] else g[r]
         band_solve(abf, ndof, hb, du, work.first)
+        if nslip > 0:
+            _woodbury(abf, hb, work.first, slip_b, wv, wz, wm, wr, du)
         dn = 0.0
         un = 0.0
         for i in range(n):

@@ -1,0 +1,150 @@
+"""Wall laws (docs/model.md, Wall laws): smooth rollers, fixed nodes and Coulomb friction.
+
+The analytic case is a wedge: particle B sits in the corner of the right wall and the piston, and
+presses on particle A, which rests on the floor, through a binder bar at an angle theta from the
+vertical. The bar pushes A down with N = F cos(theta) and sideways with T = F sin(theta): on a
+friction floor A sticks while T <= mu N, that is mu >= tan(theta), and slides away (the bar opens,
+the load goes) below it. Balances are checked on small packings with self-weight between friction
+walls.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ensemble.compaction import compact, particle_weights_N
+from ensemble.config import ConfigError, apply_overrides, load_config
+from ensemble.particles import Packing
+from tests.test_compaction import make_cfg
+from tests.test_twin import TOL, layered, scene_config
+
+THETA = np.radians(30.0)
+PHI = np.radians(30.0)
+
+
+def wedge(**walls):
+    r, rc = 1.0, 0.8
+    d = 2 * r - 0.01  # a binder contact, 0.01 mm into the shells
+    xa, ya = 3.0, r  # A on the floor, 3 radii from the left wall (no virtual wall bar)
+    xb, yb = xa + d * np.sin(THETA), ya + d * np.cos(THETA)
+    p = Packing(np.array([xa, xb]), np.array([ya, yb]), np.full(2, rc), np.full(2, r), xb + r, yb + r)
+    over = {
+        "scene.width_mm": xb + r,
+        "scene.height_mm": yb + r,
+        "compaction.displacement_mm": 0.02,
+        "output.snapshots_at": [0.02 / (yb + r)],
+    }
+    over.update({f"walls.{k}": v for k, v in walls.items()})
+    res = compact(make_cfg() if not over else apply_overrides(make_cfg(), over), p)
+    parts = res.snapshots[res.snapshots.kind == "particle"].set_index("i")
+    return res.steps, parts
+
+
+@pytest.fixture(scope="module")
+def fixed_wedge():
+    return wedge(floor="fixed")
+
+
+def test_wedge_sticks_above_the_friction_angle_and_slides_below(fixed_wedge):
+    s_fix, p_fix = fixed_wedge
+    last = s_fix.iloc[-1]
+    ratio = last.base_shear_N / last.base_reaction_N  # T / N that the fixed floor needed
+    # the bar keeps its angle within the 0.02 mm stroke: T / N = tan(theta) to 1 %
+    assert ratio == pytest.approx(np.tan(THETA), rel=1e-2)
+    # 5 % either side of the ratio (far above the solver tolerance of 1e-4 on both forces)
+    s, p = wedge(floor="friction", floor_friction=1.05 * ratio)
+    pd.testing.assert_frame_equal(s, s_fix)  # it sticks: the fixed floor's answer
+    assert p.x_mm[0] == p_fix.x_mm[0] == 3.0
+    s, p = wedge(floor="friction", floor_friction=0.95 * ratio)
+    assert p.x_mm[0] < 3.0 - 1e-2  # it slid away to the left
+    # and the load went with it: what is left is the virtual bars' (kv 2e-3 N/mm x 0.05 mm)
+    assert abs(s.top_reaction_N.iloc[-1]) < 1e-3 * last.top_reaction_N
+
+
+def test_large_mu_is_fixed_and_zero_mu_is_smooth(fixed_wedge):
+    s_fix, p_fix = fixed_wedge
+    s, p = wedge(floor="friction", floor_friction=1e12)
+    pd.testing.assert_frame_equal(s, s_fix, check_exact=True)
+    s0, p0 = wedge()
+    s, p = wedge(floor="friction", floor_friction=0.0)
+    pd.testing.assert_frame_equal(s, s0, check_exact=True)
+    # a tiny mu goes the smooth way through the friction code: A slides the same way
+    s, p = wedge(floor="friction", floor_friction=1e-6)
+    assert p.x_mm[0] == pytest.approx(p0.x_mm[0], abs=1e-6)
+    assert p0.x_mm[0] < 3.0 - 1e-2
+
+
+def arch(mu, phi=PHI):
+    """Five disks: D and D' in the floor corners, A and B on them against the side walls, C under
+    the piston pressing A and B into the walls through bars at ``phi`` from the horizontal. On
+    friction walls A and B stick while their shear stays below mu N, and slide down onto D and D'
+    (binder bars, 0.01 mm in) when it passes it; self-weight on."""
+    r, rc = 1.0, 0.8
+    d = 2 * r - 0.01
+    width = 2 * r + 2 * d * np.cos(phi)
+    ya = r + d
+    yc = ya + d * np.sin(phi)
+    x = np.array([r, width - r, r, width - r, width / 2])
+    y = np.array([r, r, ya, ya, yc])
+    p = Packing(x, y, np.full(5, rc), np.full(5, r), width, yc + r)
+    cfg = scene_config(width, yc + r, 0.05, 1e-3, 1e-3, compaction__self_weight=True,
+                       walls__side="friction", walls__floor="friction", walls__piston="friction",
+                       walls__side_friction=mu, walls__floor_friction=mu, walls__piston_friction=mu)  # fmt: skip
+    return p, cfg, compact(cfg, p)
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.75])
+def test_balances_with_self_weight_between_friction_walls(mu):
+    """Vertical: base - piston + wall shears = weight; horizontal: left - right + base and
+    piston shears = 0, on every recorded step. Each free degree of freedom is in balance to
+    TOL x fref, so the sums are to sqrt(ndof) x TOL x fref; the bound below is 1e-6 of the loads."""
+    p, cfg, res = arch(mu)
+    s = res.steps
+    weight = particle_weights_N(cfg, p.r_core_mm, p.r_mm).sum()
+    scale = weight + s.top_reaction_N.abs().max()
+    vertical = s.base_reaction_N - s.top_reaction_N + s.left_wall_shear_N + s.right_wall_shear_N
+    horizontal = s.left_wall_reaction_N - s.right_wall_reaction_N + s.base_shear_N + s.piston_shear_N
+    np.testing.assert_allclose(vertical, weight, atol=1e-6 * scale)
+    np.testing.assert_allclose(horizontal, 0.0, atol=1e-6 * scale)
+    # the side walls carry some of the weight in shear (the scene is for that)
+    assert (s.left_wall_shear_N + s.right_wall_shear_N).abs().max() > 0.1 * weight
+    assert (s.residual <= TOL).all()
+    # Coulomb: |T| <= mu N on each side wall, on every step, and = mu N where A and B slide
+    # (mu < tan(phi)); the walls' normal forces also hold D and D', whose share is only their virtual
+    # bars' (kv x micrometres: below 1e-4 of N), hence rel=1e-3
+    for side in ("left", "right"):
+        shear = s[f"{side}_wall_shear_N"].abs()
+        normal = s[f"{side}_wall_reaction_N"]
+        assert (shear <= mu * normal * (1 + 1e-9) + 1e-6 * scale).all()
+        if mu < np.tan(PHI):
+            np.testing.assert_allclose(shear.iloc[1:], mu * normal.iloc[1:], rtol=1e-3)
+    parts = res.snapshots[res.snapshots.kind == "particle"]
+    y_a = parts[parts.i == 2].y_mm
+    if mu < np.tan(PHI):
+        assert y_a.iloc[-1] < p.y_mm[2] - 1e-4  # A slid down onto D
+    else:
+        assert (y_a == p.y_mm[2]).all()  # A stuck where it was
+
+
+def test_smooth_walls_carry_no_shear():
+    p = layered(3, 4)
+    res = compact(scene_config(p.width_mm, p.height_mm, 0.2, 1e-3, 1e-3), p)
+    for c in ("left_wall_shear_N", "right_wall_shear_N", "base_shear_N", "piston_shear_N"):
+        assert (res.steps[c] == 0.0).all()
+
+
+@pytest.mark.parametrize(
+    "key, value, match",
+    [
+        ("walls.side", "rough", "must be one of"),
+        ("walls.floor", 1, "must be a string"),
+        ("walls.piston_friction", -0.1, "must not be negative"),
+        ("walls.side_friction", "high", "must be a number"),
+    ],
+)
+def test_bad_wall_values_name_the_key(key, value, match):
+    with pytest.raises(ConfigError, match=match) as err:
+        load_config("configs/smoke.toml", {key: value})
+    assert err.value.key == key
