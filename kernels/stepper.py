@@ -154,49 +154,55 @@ def _predict(h, wts, i, a, kind):
 
 
 @njit(cache=True)
-def _woodbury(abf, hb, first, rows, wv, wz, wm, wr, x):
+def _woodbury(abf, hb, first, rows, wbuf, x):
     """``x = (K + U V^T)^-1 g`` from ``x = K^-1 g``: ``U`` the unit columns ``rows``, ``V^T`` the
-    rows ``wv``, ``abf`` the factor of ``K`` (Sherman-Morrison-Woodbury)."""
+    first m rows of ``wbuf`` (m x ndof, flat), ``abf`` the factor of ``K``
+    (Sherman-Morrison-Woodbury); the rest of ``wbuf`` is work space."""
     m = rows.shape[0]
     ndof = x.shape[0]
+    wv = wbuf[: m * ndof]
+    wz = wbuf[m * ndof : 2 * m * ndof]
+    wm = wbuf[2 * m * ndof : 2 * m * ndof + m * m]
+    wr = wbuf[2 * m * ndof + m * m :]
     for k in range(m):
+        z = wz[k * ndof : (k + 1) * ndof]
         for j in range(ndof):
-            wz[k, j] = 0.0
-        wz[k, rows[k]] = 1.0
-        band_solve(abf, ndof, hb, wz[k], first)
+            z[j] = 0.0
+        z[rows[k]] = 1.0
+        band_solve(abf, ndof, hb, z, first)
     for k in range(m):
         s = 0.0
         for j in range(ndof):
-            s += wv[k, j] * x[j]
+            s += wv[k * ndof + j] * x[j]
         wr[k] = s
         for q in range(m):
             s = 1.0 if k == q else 0.0
             for j in range(ndof):
-                s += wv[k, j] * wz[q, j]
-            wm[k, q] = s
+                s += wv[k * ndof + j] * wz[q * ndof + j]
+            wm[k * m + q] = s
     # the m x m system by Gaussian elimination with partial pivoting
     for c in range(m):
         piv = c
         for r in range(c + 1, m):
-            if abs(wm[r, c]) > abs(wm[piv, c]):
+            if abs(wm[r * m + c]) > abs(wm[piv * m + c]):
                 piv = r
         if piv != c:
             for q in range(m):
-                wm[c, q], wm[piv, q] = wm[piv, q], wm[c, q]
+                wm[c * m + q], wm[piv * m + q] = wm[piv * m + q], wm[c * m + q]
             wr[c], wr[piv] = wr[piv], wr[c]
         for r in range(c + 1, m):
-            f = wm[r, c] / wm[c, c]
+            f = wm[r * m + c] / wm[c * m + c]
             for q in range(c, m):
-                wm[r, q] -= f * wm[c, q]
+                wm[r * m + q] -= f * wm[c * m + q]
             wr[r] -= f * wr[c]
     for c in range(m - 1, -1, -1):
         s = wr[c]
         for q in range(c + 1, m):
-            s -= wm[c, q] * wr[q]
-        wr[c] = s / wm[c, c]
+            s -= wm[c * m + q] * wr[q]
+        wr[c] = s / wm[c * m + c]
     for k in range(m):
         for j in range(ndof):
-            x[j] -= wz[k, j] * wr[k]
+            x[j] -= wz[k * ndof + j] * wr[k]
 
 
 @njit(cache=True)
@@ -278,10 +284,9 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     slip_a = np.empty(nslip, np.int64)
     slip_w = np.empty(nslip, np.int64)
     slip_s = np.empty(nslip)  # its direction
-    wv = np.zeros((nslip, ndof))  # V: the coupling rows c K[a, :] over the free columns
-    wz = np.zeros((nslip, ndof))  # Z = K^-1 U, U the unit columns of the sliding rows
-    wm = np.empty((nslip, nslip))
-    wr = np.empty(nslip)
+    # V (the coupling rows c K[a, :] over the free columns), Z = K^-1 U (U the unit columns of the
+    # sliding rows), each m x ndof, and the m x m system with its right side, in one flat buffer
+    wbuf = np.zeros(nslip * (2 * ndof + nslip + 1))
     k = 0
     for i in range(n if nslip > 0 else 0):
         for a in range(dim):
@@ -373,10 +378,10 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 nf = -g[ra] if walls.sign[w] > 0.0 else g[ra]
                 c = slip_s[k] * walls.mu[w] * walls.sign[w] if nf > 0.0 else 0.0
                 for j in range(ndof):
-                    wv[k, j] = 0.0
+                    wbuf[k * ndof + j] = 0.0
                 for j in range(max(0, ra - hb), min(ndof, ra + hb + 1)):
                     if not fixed[j]:
-                        wv[k, j] = c * (ab[ra, hb - (ra - j)] if j <= ra else ab[j, hb - (j - ra)])
+                        wbuf[k * ndof + j] = c * (ab[ra, hb - (ra - j)] if j <= ra else ab[j, hb - (j - ra)])
             constrain(ab, hb, g, fixed)
             ab, abf = abf, ab
             work.swapped[0] = not work.swapped[0]
@@ -393,7 +398,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             du[r] = 0.0 if fixed[r] else g[r]
         band_solve(abf, ndof, hb, du, work.first)
         if nslip > 0:
-            _woodbury(abf, hb, work.first, slip_b, wv, wz, wm, wr, du)
+            _woodbury(abf, hb, work.first, slip_b, wbuf, du)
         dn = 0.0
         un = 0.0
         for i in range(n):
