@@ -531,7 +531,7 @@ def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
             if v is not None
             and not ((f.name, k) in _OMITTED_AT_DEFAULT and v == _OMITTED_AT_DEFAULT[(f.name, k)])
         }
-        if table or f.name != "walls":  # a section that is all defaults of a later issue is left out
+        if table:  # a section all of whose keys are left out at their defaults goes too
             out[f.name] = table
     if with_sweep and cfg.sweep:
         out["sweep"] = {k: list(v) for k, v in cfg.sweep.items()}

@@ -27,6 +27,7 @@ from kernels.verification import (
     assign_supports,
     box_bounds,
     friction_loads,
+    normal_force,
     push_apart_core_overlaps,
     reactions,
     refresh_supports,
@@ -206,21 +207,12 @@ def _woodbury(abf, hb, first, rows, wbuf, x):
 
 
 @njit(cache=True)
-def _same_slip(slip, saved):
-    """True when every tangential contact slides (or sticks) as in ``saved``."""
-    for i in range(slip.shape[0]):
-        for a in range(slip.shape[1]):
-            if slip[i, a] != saved[i, a]:
-                return False
-    return True
-
-
-@njit(cache=True)
-def _same_supports(support, saved):
-    """True when every axis of every particle has the supports ``saved`` (their increments follow)."""
-    for i in range(support.shape[0]):
-        for a in range(support.shape[1]):
-            if support[i, a] != saved[i, a]:
+def _same_2d(state, saved):
+    """True when the per-axis contact state ``state`` (n, D) equals ``saved``: the supports (their
+    increments follow) or the slip directions."""
+    for i in range(state.shape[0]):
+        for a in range(state.shape[1]):
+            if state[i, a] != saved[i, a]:
                 return False
     return True
 
@@ -280,23 +272,24 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 w = contacts.tangent[i, a]
                 if w != NO_WALL and sup[i, a] != w:
                     nslip += 1
-    slip_b = np.empty(nslip, np.int64)  # the sliding row, the row of its normal, its wall
-    slip_a = np.empty(nslip, np.int64)
+    slip_i = np.empty(nslip, np.int64)  # the sliding particle, its row, its wall, its direction
+    slip_b = np.empty(nslip, np.int64)
     slip_w = np.empty(nslip, np.int64)
-    slip_s = np.empty(nslip)  # its direction
+    slip_s = np.empty(nslip)
     # V (the coupling rows c K[a, :] over the free columns), Z = K^-1 U (U the unit columns of the
     # sliding rows), each m x ndof, and the m x m system with its right side, in one flat buffer
     wbuf = np.zeros(nslip * (2 * ndof + nslip + 1))
-    k = 0
-    for i in range(n if nslip > 0 else 0):
-        for a in range(dim):
-            w = contacts.tangent[i, a]
-            if w != NO_WALL and sup[i, a] != w:
-                slip_b[k] = dim * perm[i] + a
-                slip_a[k] = dim * perm[i] + walls.axis[w]
-                slip_w[k] = w
-                slip_s[k] = contacts.slip[i, a]
-                k += 1
+    if nslip > 0:
+        k = 0
+        for i in range(n):
+            for a in range(dim):
+                w = contacts.tangent[i, a]
+                if w != NO_WALL and sup[i, a] != w:
+                    slip_i[k] = i
+                    slip_b[k] = dim * perm[i] + a
+                    slip_w[k] = w
+                    slip_s[k] = contacts.slip[i, a]
+                    k += 1
     same = work.has_factor[0] and nslip == 0  # the factor at hand was made with these supports
     if same:
         for r in range(ndof):
@@ -374,8 +367,9 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         else:
             for k in range(nslip):  # the coupling rows, read before the constraints clear them
                 w = slip_w[k]
-                ra = slip_a[k]
-                nf = -g[ra] if walls.sign[w] > 0.0 else g[ra]
+                p = dim * perm[slip_i[k]]
+                ra = p + walls.axis[w]
+                nf = normal_force(slip_i[k], w, walls, sup, g, p)
                 c = slip_s[k] * walls.mu[w] * walls.sign[w] if nf > 0.0 else 0.0
                 for j in range(ndof):
                     wbuf[k * ndof + j] = 0.0
@@ -606,7 +600,7 @@ def run_steps(
             its = 0
             for vl in range(numerics.max_verify + 1):
                 virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts)
-                if have_first and _same_supports(sup, sup1) and _same_slip(contacts.slip, slip1):
+                if have_first and _same_2d(sup, sup1) and _same_2d(contacts.slip, slip1):
                     # The verifications put back the supports of the first solve (a support
                     # released for tension and caught crossing again): the first solution is the
                     # solution of this problem, already converged. Take it back instead of

@@ -162,7 +162,6 @@ def refresh_supports(x0, rp, walls, off_new, contacts):
     """
     sup = contacts.support
     pre = contacts.prescribed
-    tan = contacts.tangent
     dim = x0.shape[1]
     for i in range(x0.shape[0]):
         for a in range(dim):
@@ -170,12 +169,9 @@ def refresh_supports(x0, rp, walls, off_new, contacts):
             w = sup[i, a]
             if w != NO_WALL and walls.axis[w] == a:
                 pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
-        # a touching particle of a FIXED or FRICTION wall sticks on the axes that came free; a
-        # sliding axis goes on sliding
-        for a in range(dim):
-            w = tan[i, a]
-            if w != NO_WALL and sup[i, walls.axis[w]] != w:
-                _release_tangents(i, w, contacts)
+        # a touching particle of a FIXED or FRICTION wall sticks on the axes that came free (a
+        # corner's other support released); a sliding axis goes on sliding. Tangential contacts
+        # never outlive their normal support: verify_supports releases them together.
         for a in range(dim):
             w = sup[i, a]
             if w != NO_WALL and walls.axis[w] == a:

@@ -37,7 +37,7 @@ def wedge(**walls):
         "output.snapshots_at": [0.02 / (yb + r)],
     }
     over.update({f"walls.{k}": v for k, v in walls.items()})
-    res = compact(make_cfg() if not over else apply_overrides(make_cfg(), over), p)
+    res = compact(apply_overrides(make_cfg(), over), p)
     parts = res.snapshots[res.snapshots.kind == "particle"].set_index("i")
     return res.steps, parts
 
