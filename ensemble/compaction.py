@@ -249,7 +249,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         dt=1.0,
     )
     rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
-    state = R.new_state()
+    state = R.new_state(n)
     state.dt[0] = schedule.dt
     failure = R.new_failure(n, DIM)
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
@@ -338,13 +338,13 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             if code == S.DONE:
                 break
             if bare and _core_chain_spans(failure, lat.bars, contacts, rc):
-                cause = _failure_message(code, failure, cfg, pos, rp, where, lat.bars, advice=False)
+                cause = _failure_message(code, failure, cfg, pos, rp, where, lat.bars, state, advice=False)
                 raise failed(
                     "a chain of bare cores spans the sample from the piston to the floor, and the "
                     f"compaction cannot go on: {cause}",
                     Jammed, ended_at=float(state.t[0]) * dz / h0,  # the last step it reached
                 )  # fmt: skip
-            raise failed(_failure_message(code, failure, cfg, pos, rp, where, lat.bars))
+            raise failed(_failure_message(code, failure, cfg, pos, rp, where, lat.bars, state))
     finally:
         if bar is not None:
             bar.close()
@@ -367,6 +367,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         "verification_resolves": int(state.verify[0]),
         "substeps": int(state.substeps[0]),
         "cutbacks": int(state.cutbacks[0]),
+        "rearrangements": int(state.rearrangements[0]),
         "min_dt_s": float(state.min_dt[0] * dt),
         "max_dt_s": float(state.max_dt[0] * dt),
         "braced_bars": int(state.braced[0]),
@@ -379,7 +380,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
 
 
 def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where, bars: R.Bars,
-                     advice: bool = True) -> str:  # fmt: skip
+                     state: R.State, advice: bool = True) -> str:  # fmt: skip
     """What a failure code of the kernel means, naming its cause, the step and the degree, and
     (with ``advice``) what would let the step through.
 
@@ -428,6 +429,7 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
             if contacts == 0
             else f"it has {contacts} contact bar{'s' if contacts > 1 else ''}, too soft to hold it"
         )
+        passes = int(state.passes[0])
         text = (
             f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius in "
             f"{at} {floor}, too far for the incremental lattice: {held}"
@@ -438,6 +440,27 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
             else "lower compaction.min_substep_ratio or compaction.dt_s (its motion shrinks with "
             "the step)"
         )
+        if passes >= S.MAX_PASSES:
+            text = (
+                f"particle {i} (r = {rp[i]:.4g} mm) was still moving after {passes} rearrangement "
+                f"passes with the piston held at {at}: it found no resting place in the lattice"
+            )
+            hint = "its path is in the failure snapshot (runs.parquet, failure_snapshot)"
+        elif state.rested[0]:
+            text = (
+                f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius in "
+                f"{at} {floor}, after {passes} rearrangement pass{'es' if passes != 1 else ''} with "
+                f"the piston held had brought the packing to rest: the jump comes with the "
+                f"piston's increment"
+            )
+            hint = "lower compaction.min_substep_ratio"
+        elif state.relaxing[0]:
+            text = (
+                f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius in "
+                f"rearrangement pass {passes + 1} of {at}, with the piston held and its tether to "
+                f"the start tightened {S.MAX_TIGHTEN} times"
+            )
+            hint = "its path is in the failure snapshot (runs.parquet, failure_snapshot)"
     elif code == S.COINCIDENT:
         i, j = int(failure.particle[0]), int(failure.other[0])
         return (

@@ -196,6 +196,16 @@ class State(NamedTuple):
     min_dt: np.ndarray  # the shortest and longest accepted step [ticks]
     max_dt: np.ndarray
     braced: np.ndarray  # bars added by kernels.lattice.brace_bars, summed over solves
+    # rearrangement (kernels.stepper, docs/model.md): passes with the piston held in which the
+    # particles that would jump are tethered to their start (a per-particle trust region)
+    relaxing: np.ndarray  # 1: the next solve is a rearrangement pass
+    passes: np.ndarray  # rearrangement passes of the step being attempted
+    rearrangements: np.ndarray  # rearrangement passes so far
+    relax_dt: np.ndarray  # the sub-step [ticks] at which the jump did not shrink (0: none)
+    far_ratio: np.ndarray  # the worst motion over its limit at the last attempt that moved too far
+    rested: np.ndarray  # 1: the last pass found rest, the jump left belongs to the step
+    tightened: np.ndarray  # tether tightenings of the current pass
+    tether: np.ndarray  # (n,) each particle's tether stiffness in a pass [N/mm] (0: none)
 
 
 class Failure(NamedTuple):
@@ -279,7 +289,7 @@ def new_predictor(history: int, n: int, dim: int) -> Predictor:
     )
 
 
-def new_state() -> State:
+def new_state(n: int) -> State:
     def i1():
         return np.zeros(1, np.int64)
 
@@ -290,7 +300,9 @@ def new_state() -> State:
         t=f1(), step=i1(), rebuilt=i1(), nbars=i1(), retriangulations=i1(), newton=i1(),
         rebuilds=i1(), verify=i1(), assemblies=i1(), factorisations=i1(), max_residual=f1(),
         max_overlap=f1(), last_residual=f1(), dt=np.ones(1), successes=i1(), cutbacks=i1(),
-        substeps=i1(), min_dt=np.full(1, np.inf), max_dt=f1(), braced=i1(),
+        substeps=i1(), min_dt=np.full(1, np.inf), max_dt=f1(), braced=i1(), relaxing=i1(),
+        passes=i1(), rearrangements=i1(), relax_dt=f1(), far_ratio=f1(), rested=i1(),
+        tightened=i1(), tether=np.zeros(n),
     )  # fmt: skip
 
 

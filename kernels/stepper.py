@@ -45,11 +45,34 @@ NO_CONVERGENCE = 4  # Newton did not converge (Failure.residual, .correction)
 UNSETTLED = 5  # the verifications still changed supports after max_verify re-solves
 COINCIDENT = 6  # two bar ends at one centre: no bar direction (Failure.particle, .other)
 TOO_FAR = 7  # a particle moved more than MAX_MOVE of its radius in one step (Failure.particle)
+RETRY = -1  # internal: solve the same step again as a rearrangement pass
 
 # The incremental lattice keeps each bar's start direction within a step (section 2.2.2): a particle
 # that slides past its neighbours by a good part of its size in one step is no longer described by
 # it (cores pass through each other, particles land on one spot). Such a step is refused.
 MAX_MOVE = 0.5
+
+# Rearrangement (docs/model.md): a particle that would jump by more than MAX_MOVE of its radius
+# although halving the step did not shrink its motion (by SHRINK at least) has lost the contacts
+# that held it. It is moved to its next resting place in passes with the piston held and time
+# stopped, in which every particle that would jump is tied to its start by a spring sized to let it
+# move about RELAX_MOVE of its radius: a per-particle trust region (the regularised step (B + lam
+# I) p = -g of a trust-region method, Nocedal and Wright, Numerical Optimization, 2nd ed., 4.3),
+# with the triangulation refreshed between passes. A pass in which a particle still moves more than
+# MAX_MOVE tightens its tether TIGHTEN-fold, at most MAX_TIGHTEN times, and after each pass every
+# tether is resized to the force it held over RELAX_MOVE Rp. A pass (with no tightening) in which
+# every tethered particle either moved less than REST_MOVE of its radius or was held by its tether
+# with less than REST_SHARE of its load (the sum of its bar forces and its weight) has found rest:
+# a jump left belongs to the step (cut-back). A jump of less than JUMP times the walls' increment
+# is the step's too, and at most MAX_PASSES passes are made a step.
+SHRINK = 0.75
+JUMP = 2.0
+REST_MOVE = 1e-3
+RELAX_MOVE = 0.25
+TIGHTEN = 4.0
+MAX_TIGHTEN = 8
+REST_SHARE = 1e-2
+MAX_PASSES = 256
 
 # A support released and caught crossing again in the same step is held for HOLD_TICKS (time, in
 # ticks of the configured step), unless its tension exceeds HOLD_SHARE of the reactions
@@ -235,7 +258,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     (``has_factor``, supports ``fixed_f``) across iterations and steps, for the corrections of
     MAX_CHEAP (the two exchange roles at each factorisation: ``work.swapped``). With ``friction``
     the Coulomb forces of the sliding wall contacts join the nodal forces of each iterate
-    (kernels.verification.friction_loads).
+    (kernels.verification.friction_loads). In a rearrangement pass (``state.relaxing``) particle
+    ``i`` is tied to its start by the spring ``state.tether[i]`` [N/mm] (run_steps).
     """
     n = x0.shape[0]
     dim = x0.shape[1]
@@ -245,6 +269,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     tol = numerics.tol
     max_it = numerics.max_newton
     fext = particles.fext
+    relaxing = state.relaxing[0] != 0
+    tether = state.tether
     # The tangent is factored in place and the two buffers exchange roles (no copy of the band):
     # ``ab`` receives the next assembly, ``abf`` holds the factor at hand.
     ab = work.abf if work.swapped[0] else work.ab
@@ -321,6 +347,15 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         state.assemblies[0] += 1
         if friction:
             friction_loads(g, perm, walls, contacts)
+        if relaxing:  # the rearrangement pass's tethers to the start (run_steps)
+            for i in range(n):
+                c = tether[i]
+                if c > 0.0:
+                    p = dim * perm[i]
+                    for a in range(dim):
+                        if not fixed[p + a]:
+                            g[p + a] -= c * u[i, a]
+                            ab[p + a, hb] += c
         kd = 0.0
         for r in range(ndof):
             if not fixed[r]:
@@ -435,6 +470,35 @@ def _count_bars(bars, nb, particles, out):
 
 
 @njit(cache=True)
+def _tighten(u, rp, bars, nb, fext, kv, tether, share):
+    """Tether each particle that moved more than ``share`` of its radius in ``u`` to its start.
+
+    A new tether gets the stiffness that would hold the particle's load within ``share Rp``: the
+    sum of the magnitudes of its bar forces and its external load over ``share Rp`` [N/mm], and no
+    less than the virtual stiffness ``kv``; one in place already is made TIGHTEN times stiffer.
+    """
+    n = u.shape[0]
+    dim = u.shape[1]
+    for i in range(n):
+        s = 0.0
+        for a in range(dim):
+            s += u[i, a] * u[i, a]
+        if s <= (share * rp[i]) ** 2:
+            continue
+        if tether[i] > 0.0:
+            tether[i] *= TIGHTEN
+            continue
+        f = 0.0
+        for a in range(dim):
+            f += fext[i, a] * fext[i, a]
+        f = np.sqrt(f)
+        for e in range(nb):
+            if bars.i[e] == i or bars.j[e] == i:
+                f += abs(bars.force[e])
+        tether[i] = max(f / (share * rp[i]), kv)
+
+
+@njit(cache=True)
 def _copy_2d(dst, src):
     """``dst[:] = src`` for (n, D) arrays, as a loop (compiles in a fraction of the slice copy)."""
     for i in range(src.shape[0]):
@@ -514,6 +578,7 @@ def run_steps(
     nb = 0
     nb_lattice = 0
     saved_hold = np.empty(n)
+    fsum = np.empty(n)  # each particle's load in a rearrangement pass [N]
     brace_m = np.empty((n, 3))
     brace_poor = np.empty(n, np.bool_)
     brace_kept = np.empty(ne, np.bool_)
@@ -532,7 +597,9 @@ def run_steps(
         if t_old + dt > t_next:
             dt = t_next - t_old
         t_new = t_old + dt
-        dt_s = dt * schedule.dt_s
+        dt_s = dt * schedule.dt_s  # a rearrangement pass keeps the sub-step's dashpot rate (Eq. 8)
+        if state.relaxing[0] != 0:
+            t_new = t_old  # a rearrangement pass: the walls stand still
         wall_offsets(walls, t_old, off_old)
         wall_offsets(walls, t_new, off_new)
         if lattice.always_rebuild and state.rebuilt[0] == 0:
@@ -666,19 +733,63 @@ def run_steps(
                 break
             cutoff *= numerics.cutoff_growth
         state.newton[0] += it_step
+        relaxing = state.relaxing[0] != 0
+        worst = 0.0  # the largest (motion / (MAX_MOVE Rp))^2
         if fail_code == DONE:
             for i in range(n):
                 s = 0.0
                 for a in range(dim):
                     s += u[i, a] * u[i, a]
-                if s > (MAX_MOVE * rp[i]) ** 2:
-                    failure.particle[0] = i
-                    fail_code = TOO_FAR
-                    break
+                q = s / (MAX_MOVE * rp[i]) ** 2
+                if q > worst:
+                    worst = q
+                    if q > 1.0:
+                        failure.particle[0] = i
+            if worst > 1.0:
+                fail_code = TOO_FAR
+        if fail_code == TOO_FAR and relaxing and state.tightened[0] < MAX_TIGHTEN:
+            # a pass moved a particle too far: tighten its tether and solve the pass again
+            _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, MAX_MOVE)
+            state.tightened[0] += 1
+            fail_code = RETRY
+        elif fail_code == TOO_FAR and not relaxing:
+            ratio = np.sqrt(worst)
+            go = False
+            winc = 0.0  # the walls' largest increment in the step
+            for w in range(n_walls):
+                winc = max(winc, abs(off_new[w] - off_old[w]))
+            if (state.rested[0] == 0 and state.passes[0] < MAX_PASSES
+                    and np.sqrt(worst) * MAX_MOVE * rp[failure.particle[0]] > JUMP * winc):
+                if state.relax_dt[0] > 0.0 and dt <= state.relax_dt[0] * (1.0 + 1e-12):
+                    go = True  # already found not to shrink at this sub-step
+                elif state.far_ratio[0] > 0.0 and ratio > SHRINK * state.far_ratio[0]:
+                    go = True  # halving the step did not shrink the jump
+                elif 0.5 * dt < dt_floor:
+                    go = True  # the last resort below the cut-back floor
+            state.far_ratio[0] = ratio
+            if go:
+                if dt > state.relax_dt[0]:
+                    state.relax_dt[0] = dt
+                _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, RELAX_MOVE)
+                state.relaxing[0] = 1
+                state.tightened[0] = 0
+                fail_code = RETRY
+        elif fail_code != DONE:
+            state.far_ratio[0] = 0.0
+        if fail_code == RETRY:
+            # the same step or pass again from the same state, as a rearrangement pass
+            _copy_2d(sup, saved_sup)
+            _copy_2d(contacts.tangent, saved_tan)
+            _copy_2d(contacts.slip, saved_slip)
+            for i in range(n):
+                contacts.hold_until[i] = saved_hold[i]
+            work.has_factor[0] = False
+            state.rebuilt[0] = 1  # the positions did not move: the triangulation still holds
+            continue
         if fail_code != DONE:
             if 0.5 * dt >= dt_floor:
-                # cut-back: the same step again as a sub-step of half the size, from the same
-                # state (positions, supports, holds, predictor and bar states are as they were)
+                # cut-back: the same step (or pass) again as a sub-step of half the size, from the
+                # same state (positions, supports, holds, predictor and bar states are as they were)
                 _copy_2d(sup, saved_sup)
                 _copy_2d(contacts.tangent, saved_tan)
                 _copy_2d(contacts.slip, saved_slip)
@@ -692,6 +803,49 @@ def run_steps(
                 continue
             _record_failure(failure, step, t_new, u, nb)
             return fail_code
+        if relaxing:
+            # accept the rearrangement pass: the particles move, time and the walls stand still
+            for e in range(nb):
+                for c in range(3):
+                    edge_w[bars.keep[e], c] = bars.w[e, c]
+            # Each tether is resized to the force it held over RELAX_MOVE Rp, so that the next
+            # pass moves its particle about that far again; the packing is at rest when no tether
+            # holds more than REST_SHARE of its particle's load (the bars hold them all).
+            for i in range(n):
+                fsum[i] = 0.0
+                for a in range(dim):
+                    fsum[i] += particles.fext[i, a] * particles.fext[i, a]
+                fsum[i] = np.sqrt(fsum[i])
+            for e in range(nb):
+                fsum[bars.i[e]] += abs(bars.force[e])
+                fsum[bars.j[e]] += abs(bars.force[e])
+            rest = state.tightened[0] == 0
+            for i in range(n):
+                s = 0.0
+                for a in range(dim):
+                    pos[i, a] = x0[i, a] + u[i, a]
+                    s += u[i, a] * u[i, a]
+                c = state.tether[i]
+                if c > 0.0:
+                    held = c * np.sqrt(s)
+                    if held > REST_SHARE * fsum[i] and s > (REST_MOVE * rp[i]) ** 2:
+                        rest = False
+                    c = held / (RELAX_MOVE * rp[i])
+                    state.tether[i] = c if c > materials.kv else 0.0
+            box_bounds(walls, off_new, lo, hi)
+            worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
+                                             numerics.overlap_rtol)
+            if worst > state.max_overlap[0]:
+                state.max_overlap[0] = worst
+            state.relaxing[0] = 0
+            state.passes[0] += 1
+            state.rearrangements[0] += 1
+            state.far_ratio[0] = 0.0
+            if rest:
+                state.rested[0] = 1  # at rest: a jump left belongs to the step (cut-back)
+                state.relax_dt[0] = 0.0
+            work.has_factor[0] = False
+            continue
         # accept the step
         for e in range(nb):
             for c in range(3):  # the start of each bar's angle solve in the next step
@@ -734,6 +888,13 @@ def run_steps(
             predictor.dts[k] = predictor.dts[k - 1]
         predictor.dts[0] = dt
         predictor.count[0] += 1
+        if state.passes[0] > 0 or state.relax_dt[0] > 0.0:  # the step is through: untie
+            for i in range(n):
+                state.tether[i] = 0.0
+            state.passes[0] = 0
+            state.relax_dt[0] = 0.0
+            state.rested[0] = 0
+        state.far_ratio[0] = 0.0
         if res > state.max_residual[0]:
             state.max_residual[0] = res
         state.last_residual[0] = res

@@ -146,13 +146,15 @@ def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
 
 # --- jammed --------------------------------------------------------------------------------------
 def test_bare_cores_end_jammed_and_are_counted_up_to_there(tmp_path):
-    """Bare rigid cores (thickness 0) of the smoke ensemble: in realization 3 a chain of cores spans
-    the sample and no sub-step goes on. It ends jammed (not failed) with its steps and the lattice
-    of the last step tried, the command succeeds, and the summary counts it up to its last record
-    (n falls from 4 to 3 past it)."""
+    """Bare rigid cores (thickness 0) of the smoke ensemble at seed 2 and dt 1e-3: in realization 0
+    a chain of cores spans the sample, and neither sub-steps nor rearrangement passes go on (the
+    other three get through). It ends jammed (not failed) with its steps and the lattice of the
+    last step tried, the command succeeds, and the summary counts it up to its last record (n
+    falls from 4 to 3 past it)."""
     out = tmp_path / "ens"
     res = CliRunner().invoke(main, ["run", str(SMOKE), "--out", str(out), "--jobs", "1",
-                                    "--set", "binder.thickness_ratio=0.0"])  # fmt: skip
+                                    "--seed", "2", "--set", "binder.thickness_ratio=0.0",
+                                    "--set", "compaction.dt_s=1e-3"])  # fmt: skip
     assert res.exit_code == 0, res.output  # jammed is a result: the command succeeds
     runs = pd.read_parquet(out / "runs.parquet")
     summary = pd.read_parquet(out / "summary.parquet")
@@ -193,3 +195,67 @@ def test_two_centres_almost_on_one_spot_get_the_clamped_contact():
         got = binder_contact_warm(d, r, r, -1.0, 0.0, -1.0)
         assert np.isfinite(got[:2]).all()
         assert got[0] == clamp[0] and got[1] == 0.0
+
+
+# --- rearrangement -------------------------------------------------------------------------------
+def _resting_place(cfg, weight_N):
+    """The equilibrium of the fallen disk (naive twin): disk 4 on disks 1 and 2, which the bars
+    push apart against 0 and 3 at the walls; by symmetry the unknowns are disk 1's shift and disk
+    4's height. The creep has died out (rates 0), so each bar carries its law at ``d_start = d``."""
+    from scipy.optimize import fsolve
+
+    from kernels.laws import bar_force
+
+    m = cfg.materials
+
+    def force(d):
+        return bar_force(d, d, 0.8, 0.8, 1.0, 1.0, m.core_stiffness_MPa_per_mm, m.binder_E_MPa,
+                         m.binder_viscosity_MPa_s, cfg.compaction.dt_s, 0.0)[0]  # fmt: skip
+
+    def out_of_balance(z):
+        shift, y4 = z
+        x1 = 3.0 - shift
+        d14 = np.hypot(4.0 - x1, y4 - 1.0)
+        return [2.0 * force(d14) * (y4 - 1.0) / d14 - weight_N,
+                force(d14) * (4.0 - x1) / d14 - force(x1 - 1.0)]  # fmt: skip
+
+    return fsolve(out_of_balance, [0.01, 2.7], xtol=1e-13)
+
+
+@pytest.mark.parametrize("kv", [1e-7, 2e-3], ids=["rearranged", "crept"])
+def test_a_disk_with_no_support_comes_to_rest_on_the_row_below(kv):
+    """A disk hung 1 mm (its radius) above a row of four, under its own weight, the piston far
+    above. With kv = 1e-7 N/mm its virtual bars would let it jump ~1000 mm in one solve: the
+    rearrangement moves it down in passes with the piston held. With kv = 2e-3 it creeps down by
+    W / kv a step. Both must end at the resting place of the naive twin: the creep has died out
+    after 16 relaxation times eta / E (e^-16 of the rate left), and the 1e-4 force tolerance moves
+    a centre by about 1e-4 W / (contact stiffness), far below the 1e-6 mm asserted."""
+    from ensemble.compaction import compact, particle_weights_N
+    from ensemble.config import Config, apply_overrides
+    from ensemble.packing import Packing
+
+    x = np.array([1.0, 3.0, 5.0, 7.0, 4.0])
+    y = np.array([1.0, 1.0, 1.0, 1.0, 2.0 + np.sqrt(3.0)])  # 1 mm above touching 1 and 2
+    p = Packing(x, y, np.full(5, 0.8), np.full(5, 1.0), 8.0, 8.0)
+    cfg = apply_overrides(Config(), {
+        "grading.diameters_mm": [2.0], "grading.fractions": [1.0], "binder.thickness_ratio": 0.25,
+        "materials.binder_E_MPa": 0.08, "materials.binder_viscosity_MPa_s": 1e-3,
+        "materials.virtual_stiffness_N_per_mm": kv, "compaction.velocity_mm_s": 10.0,
+        "compaction.dt_s": 1e-3, "compaction.displacement_mm": 2.0, "compaction.self_weight": True,
+        "scene.width_mm": 8.0, "scene.height_mm": 8.0, "scene.depth_mm": 8.0,
+        "output.record_every": 0.01, "output.snapshots_at": [0.25],
+    })  # fmt: skip
+    res = compact(cfg, p)
+    assert (res.summary["rearrangements"] > 0) == (kv < 1e-3)
+    s = res.steps
+    assert (s.residual <= cfg.compaction.tolerance).all()
+    weight = particle_weights_N(cfg, p.r_core_mm, p.r_mm)
+    # the piston never touches: the floor carries the five weights (tolerance 1e-4 of Newton)
+    assert s.base_reaction_N.iloc[-1] == pytest.approx(weight.sum(), rel=1e-4)
+    assert (s.top_reaction_N == 0.0).all()
+    snap = res.snapshots
+    disks = snap[snap.kind == "particle"].set_index("i")
+    shift, y4 = _resting_place(cfg, weight[4])
+    assert disks.y_mm[4] == pytest.approx(y4, abs=1e-6)
+    assert disks.x_mm[4] == pytest.approx(4.0, abs=1e-9)
+    assert disks.x_mm[1] == pytest.approx(3.0 - shift, abs=1e-6)

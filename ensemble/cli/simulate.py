@@ -101,4 +101,9 @@ def command(
         f"{run['retriangulations']}, triangulation rebuilds {run['rebuilds']}, max core overlap "
         f"{run['max_core_overlap_mm']:.3g} mm"
     )
+    click.echo(
+        f"  step control: {run['substeps']} sub-steps, {run['cutbacks']} cut-backs, steps from "
+        f"{run['min_dt_s']:.3g} to {run['max_dt_s']:.3g} s, {run['rearrangements']} rearrangement "
+        f"passes"
+    )
     click.echo(f"tables in {out}/")
