@@ -220,7 +220,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
 
     # the binder envelope peak depends on the two total radii only: once per pair of radius classes
     pcls, peak_d, peak_lc = envelope_table(rp)
-    particles = R.Particles(rc, rp, fext, pcls, peak_d, peak_lc)
+    particles = R.Particles(rc, rp, fext.copy(), pcls, peak_d, peak_lc, fext)
     materials = R.Materials(
         float(m.core_stiffness_MPa_per_mm), float(m.binder_E_MPa),
         float(m.binder_viscosity_MPa_s), float(kv), float(m.wall_tensile_strength_N),
@@ -247,6 +247,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         chunk=2000,
         dt_s=float(dt),
         dt=1.0,
+        ramp=float(c.gravity_ramp_s / dt),
     )
     rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
     state = R.new_state(n)

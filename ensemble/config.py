@@ -130,6 +130,7 @@ class CompactionConfig:
     max_newton_iterations: int = 50
     max_retriangulations: int = 3
     self_weight: bool = False
+    gravity_ramp_s: float = 0.0  # the self-weight grows linearly from 0 over this time (0: at once)
     core_overlap_tolerance: float = 0.01  # fraction of Ric_i + Ric_j before a push-apart
     max_verification_loops: int = 20
     # cut-back: a step that cannot be completed is retried in halves, down to this share of dt_s
@@ -233,6 +234,7 @@ _NON_NEGATIVE = {
     "binder.binder_fraction",
     "output.snapshot_every",
     "compaction.min_bracing",
+    "compaction.gravity_ramp_s",
     "walls.side_friction",
     "walls.floor_friction",
     "walls.piston_friction",
@@ -248,6 +250,7 @@ _OMITTED_AT_DEFAULT = {
     # a realization whose first fall reaches the target is the same with any number of falls
     ("packing", "max_falls"): 10,
     ("compaction", "min_bracing"): 0.0,
+    ("compaction", "gravity_ramp_s"): 0.0,
     # smooth walls are the walls of every run before the wall laws
     ("walls", "side"): "smooth",
     ("walls", "floor"): "smooth",

@@ -322,7 +322,7 @@ def particles_record(rc, rp, fext=None, envelope=True):
     n = len(rp)
     table = envelope_table(rp) if envelope else no_envelope_table(n)
     fext = np.zeros((n, 2)) if fext is None else np.ascontiguousarray(fext, dtype=np.float64)
-    return Particles(rc, rp, fext, *table)
+    return Particles(rc, rp, fext, *table, fext.copy())
 
 
 def materials_record(ks, E, eta, kv, wall_strength=0.0):

@@ -44,10 +44,11 @@ class Particles(NamedTuple):
 
     rc: np.ndarray  # (n,) core radius Ric [mm]
     rp: np.ndarray  # (n,) total radius Rp = Ric + t [mm]
-    fext: np.ndarray  # (n, D) external load (self-weight) [N]
+    fext: np.ndarray  # (n, D) external load (self-weight) of the current step [N]
     pcls: np.ndarray  # (n,) int64 radius class (kernels.contact.envelope_table)
     peak_d: np.ndarray  # (c, c) binder envelope peak distance of each class pair [mm]
     peak_lc: np.ndarray  # (c, c) contact length there [mm]
+    fext_full: np.ndarray  # (n, D) the full external load [N]: fext ramps up to it (Schedule.ramp)
 
 
 class Materials(NamedTuple):
@@ -171,6 +172,7 @@ class Schedule(NamedTuple):
     chunk: int  # steps per call before control returns to Python (progress), 0 = none
     dt_s: float  # seconds per tick
     dt: float  # the step [ticks]
+    ramp: float  # the external load grows linearly to Particles.fext_full over this time [ticks]
 
 
 class State(NamedTuple):

@@ -60,14 +60,14 @@ MAX_MOVE = 0.5
 # I) p = -g of a trust-region method, Nocedal and Wright, Numerical Optimization, 2nd ed., 4.3),
 # with the triangulation refreshed between passes. A pass in which a particle still moves more than
 # MAX_MOVE tightens its tether TIGHTEN-fold, at most MAX_TIGHTEN times, and after each pass every
-# tether is resized to the force it held over RELAX_MOVE Rp. A pass (with no tightening) in which
-# every tethered particle either moved less than REST_MOVE of its radius or was held by its tether
-# with less than REST_SHARE of its load (the sum of its bar forces and its weight) has found rest:
-# a jump left belongs to the step (cut-back). A jump of less than JUMP times the walls' increment
-# is the step's too, and at most MAX_PASSES passes are made a step.
+# tether is resized to the force it held over RELAX_MOVE Rp (one below kv is removed). A pass
+# (with no tightening) in which no tether held more than REST_SHARE of its particle's load (the
+# sum of its bar forces and its weight) has found rest: a jump left belongs to the step
+# (cut-back). A jump of less than JUMP times the walls' increment is the step's too, and at most
+# MAX_PASSES passes are made a step. A Newton solve that did not converge is treated as a jump
+# when its last iterate moved a particle more than MAX_MOVE of its radius.
 SHRINK = 0.75
 JUMP = 2.0
-REST_MOVE = 1e-3
 RELAX_MOVE = 0.25
 TIGHTEN = 4.0
 MAX_TIGHTEN = 8
@@ -470,12 +470,13 @@ def _count_bars(bars, nb, particles, out):
 
 
 @njit(cache=True)
-def _tighten(u, rp, bars, nb, fext, kv, tether, share):
+def _tighten(u, rp, bars, nb, fext, kv, tether, share, grow):
     """Tether each particle that moved more than ``share`` of its radius in ``u`` to its start.
 
     A new tether gets the stiffness that would hold the particle's load within ``share Rp``: the
     sum of the magnitudes of its bar forces and its external load over ``share Rp`` [N/mm], and no
-    less than the virtual stiffness ``kv``; one in place already is made TIGHTEN times stiffer.
+    less than the virtual stiffness ``kv``; with ``grow``, one in place already is made TIGHTEN
+    times stiffer (else it is kept as the last pass left it).
     """
     n = u.shape[0]
     dim = u.shape[1]
@@ -486,7 +487,8 @@ def _tighten(u, rp, bars, nb, fext, kv, tether, share):
         if s <= (share * rp[i]) ** 2:
             continue
         if tether[i] > 0.0:
-            tether[i] *= TIGHTEN
+            if grow:
+                tether[i] *= TIGHTEN
             continue
         f = 0.0
         for a in range(dim):
@@ -600,6 +602,11 @@ def run_steps(
         dt_s = dt * schedule.dt_s  # a rearrangement pass keeps the sub-step's dashpot rate (Eq. 8)
         if state.relaxing[0] != 0:
             t_new = t_old  # a rearrangement pass: the walls stand still
+        if schedule.ramp > 0.0:  # the self-weight switched on over schedule.ramp
+            share = min(1.0, t_new / schedule.ramp)
+            for i in range(n):
+                for a in range(dim):
+                    particles.fext[i, a] = share * particles.fext_full[i, a]
         wall_offsets(walls, t_old, off_old)
         wall_offsets(walls, t_new, off_new)
         if lattice.always_rebuild and state.rebuilt[0] == 0:
@@ -734,8 +741,8 @@ def run_steps(
             cutoff *= numerics.cutoff_growth
         state.newton[0] += it_step
         relaxing = state.relaxing[0] != 0
-        worst = 0.0  # the largest (motion / (MAX_MOVE Rp))^2
-        if fail_code == DONE:
+        worst = 0.0  # the largest (motion / (MAX_MOVE Rp))^2, of the last iterate if not converged
+        if fail_code == DONE or fail_code == NO_CONVERGENCE:
             for i in range(n):
                 s = 0.0
                 for a in range(dim):
@@ -745,14 +752,16 @@ def run_steps(
                     worst = q
                     if q > 1.0:
                         failure.particle[0] = i
-            if worst > 1.0:
+            if worst > 1.0 and fail_code == DONE:
                 fail_code = TOO_FAR
         if fail_code == TOO_FAR and relaxing and state.tightened[0] < MAX_TIGHTEN:
             # a pass moved a particle too far: tighten its tether and solve the pass again
-            _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, MAX_MOVE)
+            _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, MAX_MOVE, True)
             state.tightened[0] += 1
             fail_code = RETRY
-        elif fail_code == TOO_FAR and not relaxing:
+        elif (fail_code == TOO_FAR or (fail_code == NO_CONVERGENCE and worst > 1.0
+                                       and np.isfinite(worst))) and not relaxing:
+            # a jump, or a Newton solve that did not converge because it was heading for one
             ratio = np.sqrt(worst)
             go = False
             winc = 0.0  # the walls' largest increment in the step
@@ -770,7 +779,7 @@ def run_steps(
             if go:
                 if dt > state.relax_dt[0]:
                     state.relax_dt[0] = dt
-                _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, RELAX_MOVE)
+                _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, RELAX_MOVE, False)
                 state.relaxing[0] = 1
                 state.tightened[0] = 0
                 fail_code = RETRY
@@ -828,7 +837,7 @@ def run_steps(
                 c = state.tether[i]
                 if c > 0.0:
                     held = c * np.sqrt(s)
-                    if held > REST_SHARE * fsum[i] and s > (REST_MOVE * rp[i]) ** 2:
+                    if held > REST_SHARE * fsum[i]:
                         rest = False
                     c = held / (RELAX_MOVE * rp[i])
                     state.tether[i] = c if c > materials.kv else 0.0

@@ -116,6 +116,8 @@ def test_bad_config_through_the_cli(tmp_path, command, name, edit, key, value):
         ("packing.target_porosity=1.5", "packing.target_porosity"),
         ("scene.nonsense=1", "scene.nonsense"),
         ("materials.binder_E_MPa=true", "materials.binder_E_MPa"),
+        ("compaction.gravity_ramp_s=-0.5", "compaction.gravity_ramp_s"),
+        ("compaction.gravity_ramp_s=nan", "compaction.gravity_ramp_s"),
     ],
 )
 def test_bad_override_exits_2(override, key):

@@ -259,3 +259,31 @@ def test_a_disk_with_no_support_comes_to_rest_on_the_row_below(kv):
     assert disks.y_mm[4] == pytest.approx(y4, abs=1e-6)
     assert disks.x_mm[4] == pytest.approx(4.0, abs=1e-9)
     assert disks.x_mm[1] == pytest.approx(3.0 - shift, abs=1e-6)
+
+
+def test_the_gravity_ramp_loads_the_floor_in_proportion_to_time():
+    """compaction.gravity_ramp_s = 0.1 s: the self-weight grows linearly from 0 (a gravity
+    turn-on). A 2 x 2 square of touching disks (each on the floor or on the disk below, both
+    walls touched) under its own weight, the piston 0.5 mm above it: floor and piston carry t / ramp
+    of the weight until the ramp ends, then all of it (1e-4: the Newton tolerance on the forces)."""
+    from ensemble.compaction import compact, particle_weights_N
+    from ensemble.config import Config, apply_overrides
+    from ensemble.packing import Packing
+
+    p = Packing(np.array([1.0, 3.0, 1.0, 3.0]), np.array([1.0, 1.0, 3.0, 3.0]), np.full(4, 0.8),
+                np.full(4, 1.0), 4.0, 4.5)  # fmt: skip
+    cfg = apply_overrides(Config(), {
+        "grading.diameters_mm": [2.0], "grading.fractions": [1.0], "binder.thickness_ratio": 0.25,
+        "materials.binder_E_MPa": 0.08, "materials.binder_viscosity_MPa_s": 1e-3,
+        "compaction.velocity_mm_s": 1.0, "compaction.dt_s": 0.01, "compaction.displacement_mm": 0.2,
+        "compaction.self_weight": True, "compaction.gravity_ramp_s": 0.1, "scene.width_mm": 4.0,
+        "scene.height_mm": 4.5, "scene.depth_mm": 4.0, "output.record_every": 0.002,
+    })  # fmt: skip
+    s = compact(cfg, p).steps
+    weight = particle_weights_N(cfg, p.r_core_mm, p.r_mm).sum()
+    share = np.minimum(1.0, s.time_s.to_numpy() / 0.1)
+    # the vertical balance: the piston (a virtual wall bar within the cut-off, kv u, no contact)
+    # and the floor carry the weight switched on so far
+    np.testing.assert_allclose(s.base_reaction_N - s.top_reaction_N, share * weight, rtol=1e-4)
+    assert (abs(s.top_reaction_N) < 0.05 * weight).all()
+    assert s.time_s.iloc[-1] > 0.1  # past the ramp's end
