@@ -60,7 +60,8 @@ MAX_MOVE = 0.5
 # I) p = -g of a trust-region method, Nocedal and Wright, Numerical Optimization, 2nd ed., 4.3),
 # with the triangulation refreshed between passes. A pass in which a particle still moves more than
 # MAX_MOVE tightens its tether TIGHTEN-fold, at most MAX_TIGHTEN times, and after each pass every
-# tether is resized to the force it held over RELAX_MOVE Rp (one below kv is removed). A pass
+# tether is resized to the force it held over RELAX_MOVE Rp (one that held almost nothing, below
+# REST_SHARE of its particle's load, is removed). A pass
 # (with no tightening) in which no tether held more than REST_SHARE of its particle's load (the
 # sum of its bar forces and its weight) has found rest: a jump left belongs to the step
 # (cut-back). A jump of less than JUMP times the walls' increment is the step's too, and at most
@@ -602,8 +603,8 @@ def run_steps(
         dt_s = dt * schedule.dt_s  # a rearrangement pass keeps the sub-step's dashpot rate (Eq. 8)
         if state.relaxing[0] != 0:
             t_new = t_old  # a rearrangement pass: the walls stand still
-        if schedule.ramp > 0.0:  # the self-weight switched on over schedule.ramp
-            share = min(1.0, t_new / schedule.ramp)
+        if schedule.ramp > 0.0:  # the self-weight switched on over schedule.ramp (a pass
+            share = min(1.0, (t_old + dt) / schedule.ramp)  # carries the load of its step)
             for i in range(n):
                 for a in range(dim):
                     particles.fext[i, a] = share * particles.fext_full[i, a]
@@ -839,8 +840,9 @@ def run_steps(
                     held = c * np.sqrt(s)
                     if held > REST_SHARE * fsum[i]:
                         rest = False
-                    c = held / (RELAX_MOVE * rp[i])
-                    state.tether[i] = c if c > materials.kv else 0.0
+                        state.tether[i] = held / (RELAX_MOVE * rp[i])
+                    else:
+                        state.tether[i] = 0.0  # it holds almost nothing: untie
             box_bounds(walls, off_new, lo, hi)
             worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
                                              numerics.overlap_rtol)

@@ -146,15 +146,15 @@ def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
 
 # --- jammed --------------------------------------------------------------------------------------
 def test_bare_cores_end_jammed_and_are_counted_up_to_there(tmp_path):
-    """Bare rigid cores (thickness 0) of the smoke ensemble at seed 2 and dt 1e-3: in realization 0
+    """Bare rigid cores (thickness 0) of the smoke ensemble at seed 3 and dt 5e-4: in realization 1
     a chain of cores spans the sample, and neither sub-steps nor rearrangement passes go on (the
-    other three get through). It ends jammed (not failed) with its steps and the lattice of the
+    other three get through; jams are rare with the passes: 2 of 72 such realizations tried). It ends jammed (not failed) with its steps and the lattice of the
     last step tried, the command succeeds, and the summary counts it up to its last record (n
     falls from 4 to 3 past it)."""
     out = tmp_path / "ens"
     res = CliRunner().invoke(main, ["run", str(SMOKE), "--out", str(out), "--jobs", "1",
-                                    "--seed", "2", "--set", "binder.thickness_ratio=0.0",
-                                    "--set", "compaction.dt_s=1e-3"])  # fmt: skip
+                                    "--seed", "3", "--set", "binder.thickness_ratio=0.0",
+                                    "--set", "compaction.dt_s=5e-4"])  # fmt: skip
     assert res.exit_code == 0, res.output  # jammed is a result: the command succeeds
     runs = pd.read_parquet(out / "runs.parquet")
     summary = pd.read_parquet(out / "summary.parquet")

@@ -148,3 +148,43 @@ def test_bad_wall_values_name_the_key(key, value, match):
     with pytest.raises(ConfigError, match=match) as err:
         load_config("configs/smoke.toml", {key: value})
     assert err.value.key == key
+
+
+# --- Janssen's column (configs/janssen.toml, docs/validation.md) -------------------------------
+@pytest.fixture(scope="module")
+def janssen_column():
+    """The Janssen scene at half its height (20 x 40 mm, about 70 disks), one realization each
+    with smooth and with Coulomb (mu 0.5) side walls, on the same packing."""
+    from ensemble.packing import pack
+    from ensemble.realization import make_rng
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    base = apply_overrides(load_config(root / "configs" / "janssen.toml"), {"scene.height_mm": 40.0})
+    packing = pack(base, make_rng(11))
+    weight = particle_weights_N(base, packing.r_core_mm, packing.r_mm).sum()
+    out = {}
+    for side in ("smooth", "friction"):
+        cfg = apply_overrides(base, {"walls.side": side})
+        out[side] = compact(cfg, packing).steps.iloc[-1]
+    return out, weight
+
+
+def test_janssen_column_smooth_walls_leave_the_whole_weight_to_the_base(janssen_column):
+    """Smooth side walls carry no shear: the base carries the weight (the piston does not touch;
+    its virtual wall bar is subtracted), to the 1e-4 force tolerance of the Newton solves."""
+    last, weight = janssen_column[0]["smooth"], janssen_column[1]
+    assert last.left_wall_shear_N == 0.0 and last.right_wall_shear_N == 0.0
+    assert last.base_reaction_N - last.top_reaction_N == pytest.approx(weight, rel=1e-4)
+
+
+def test_janssen_column_friction_walls_carry_part_of_the_weight(janssen_column):
+    """Coulomb side walls (mu 0.5): the walls hold part of the weight, the base the rest
+    (vertical balance to the 1e-4 force tolerance), and no wall holds more than mu times its
+    normal reaction (Coulomb's cone summed over the wall's contacts, 1e-4 of slack)."""
+    last, weight = janssen_column[0]["friction"], janssen_column[1]
+    shear = last.left_wall_shear_N + last.right_wall_shear_N
+    base = last.base_reaction_N - last.top_reaction_N
+    assert shear > 0.05 * weight  # the walls hold the column up, measurably (0.19 here)
+    assert base + shear == pytest.approx(weight, rel=1e-4)
+    for side in ("left", "right"):
+        assert abs(last[f"{side}_wall_shear_N"]) <= 0.5 * last[f"{side}_wall_reaction_N"] * (1 + 1e-4)
