@@ -17,6 +17,8 @@ cases = [(k, v) for k, v in CLEAN.items()] + [(k, v[0]) for k, v in FAIL.items()
     ("kv_1e-12_dt_1e-4", ["materials.virtual_stiffness_N_per_mm=2e-12", "compaction.dt_s=2e-4"]),
     ("bare_cores_dt_2e-4", ["binder.thickness_ratio=0.0", "compaction.dt_s=2e-4"]),
     ("piston_x10_dt_2e-3", ["compaction.velocity_mm_s=300"]),
+    ("self_weight", ["compaction.self_weight=true"]),
+    ("self_weight_ramp", ["compaction.self_weight=true", "compaction.gravity_ramp_s=0.05"]),
 ]
 for name, sets in cases:
     out = tempfile.mkdtemp()
@@ -37,6 +39,8 @@ for name, sets in cases:
         what = f"runs clean; end shares core/binder/none {st.frac_core:.2f}/{st.frac_binder:.2f}/{st.frac_none:.2f}, max core overlap {run.max_core_overlap_mm:.3g} mm"
         cut = f", {run.cutbacks} cut-backs (shortest step {run.min_dt_s:.3g} s)" if run.cutbacks else ""
         what += cut
+        if run.get("rearrangements"):
+            what += f", {run.rearrangements} rearrangement passes"
         figs = f"{run.steps} | {run.max_residual:.1e} | {run.wall_s:.2f}"
     else:
         msg = r.output.strip().removeprefix("error: ").split(" (tables in")[0]

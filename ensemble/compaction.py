@@ -298,8 +298,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 state, lat.predictor, lat.bars, lat.work, failure, rec,
             )  # fmt: skip
             step = int(state.step[0])
-            if bar is not None:
-                bar.update(step - bar.n)
+            if bar is not None:  # in whole steps of dt_s reached (sub-steps and passes are not steps)
+                bar.update(int(state.t[0] + 1e-9) - bar.n)
             if not np.all(np.isfinite(pos)):
                 raise failed(f"non-finite particle position after {where(step, state.t[0])}")
             lat.last_step = step
@@ -425,8 +425,7 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
         touching = (bars.i[:nb] == i) | (bars.j[:nb] == i)
         contacts = int(np.sum(touching & (bars.law[:nb] != BAR_NONE)))
         held = (
-            "it is held by virtual bars only (its contacts are open or in tension), which store "
-            "no load, so its motion does not shrink with the step"
+            "it is held by virtual bars only (its contacts are open or in tension)"
             if contacts == 0
             else f"it has {contacts} contact bar{'s' if contacts > 1 else ''}, too soft to hold it"
         )
@@ -435,11 +434,11 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
             f"particle {i} (r = {rp[i]:.4g} mm) moved more than {S.MAX_MOVE:g} x its radius in "
             f"{at} {floor}, too far for the incremental lattice: {held}"
         )
+        # no rearrangement pass was tried: the jump was at most JUMP times the walls' increment,
+        # which a shorter step shrinks
         hint = (
-            "raise materials.virtual_stiffness_N_per_mm (stiffer virtual bars hold it)"
-            if contacts == 0
-            else "lower compaction.min_substep_ratio or compaction.dt_s (its motion shrinks with "
-            "the step)"
+            f"lower compaction.min_substep_ratio or compaction.dt_s (the jump is no more than "
+            f"{S.JUMP:g} x the piston's increment, which shrinks with the step)"
         )
         if passes >= S.MAX_PASSES:
             text = (

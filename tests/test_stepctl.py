@@ -89,6 +89,9 @@ def test_cut_back_completes_what_a_full_step_cannot(tmp_path):
     res, runs, _, _ = simulate(tmp_path / "none", *coarse, "compaction.min_substep_ratio=1")
     assert res.exit_code == 1 and runs.status.iloc[0] == "failed"
     assert "moved more than 0.5 x its radius" in runs.error.iloc[0]
+    # the particle rides on the piston (its jump is the piston's increment, no rearrangement pass
+    # helps): the advice is the one that works, a cut-back
+    assert "lower compaction.min_substep_ratio" in runs.error.iloc[0]
     res, runs, steps, _ = simulate(tmp_path / "cut", *coarse)
     assert res.exit_code == 0, res.output
     r = runs.iloc[0]
