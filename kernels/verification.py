@@ -271,13 +271,18 @@ def verify_supports(
                     slip[i, b] = 0.0
                     changes += 1
         for a in range(dim):
-            if sup[i, a] != NO_WALL:
+            # a free axis, or one held by another wall's tangential law (a particle sticking to a
+            # side wall meets the piston): a wall normal to the axis that it crossed takes it over
+            if sup[i, a] != NO_WALL and walls.axis[sup[i, a]] == a:
                 continue
             c = x0[i, a] + u[i, a]
             for w in range(walls.axis.shape[0]):
                 if walls.axis[w] != a:
                     continue
                 if _crossed(c, rp[i], walls.sign[w], off_new[w], ctol):
+                    if contacts.tangent[i, a] != NO_WALL:  # the normal support wins the axis
+                        contacts.tangent[i, a] = NO_WALL
+                        contacts.slip[i, a] = 0.0
                     sup[i, a] = w
                     pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
                     changes += 1

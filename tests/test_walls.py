@@ -188,3 +188,30 @@ def test_janssen_column_friction_walls_carry_part_of_the_weight(janssen_column):
     assert base + shear == pytest.approx(weight, rel=1e-4)
     for side in ("left", "right"):
         assert abs(last[f"{side}_wall_shear_N"]) <= 0.5 * last[f"{side}_wall_reaction_N"] * (1 + 1e-4)
+
+
+def test_the_piston_takes_over_a_particle_that_sticks_to_a_side_wall():
+    """A particle in the top corner sticks to a friction side wall (its vertical axis held by the
+    wall's tangential law) when the piston comes down past its rim: the crossing check must catch
+    it on that axis too, the piston's normal support replacing the wall's stick (found in
+    pervious-pc025 at mu 1.0: "particle 157 left the container" above the piston)."""
+    from kernels import records as R
+    from kernels.verification import verify_supports
+
+    r, width, height = 1.0, 10.0, 10.0
+    walls = R.box_walls(width, height, 0.05, (R.FRICTION, R.FRICTION, R.SMOOTH, R.SMOOTH),
+                        (1.0, 1.0, 0.0, 0.0))  # fmt: skip
+    x0 = np.array([[r, height - r - 0.01]])  # touching the left wall, 0.01 below the piston
+    contacts = R.new_contacts(1, 2, 4)
+    contacts.support[0] = (0, 0)  # left wall: normal on x, stick on y
+    contacts.tangent[0, 1] = 0
+    off_new = np.array([0.0, -width, 0.0, -(height - 0.05)])  # the piston 0.05 down: 0.04 past
+    u = np.zeros((1, 2))
+    g = np.zeros(2)
+    changes = verify_supports(x0, u, np.array([r]), walls, off_new, 1.0, g, np.array([0]), 0.0,
+                              1e-12, 1e-9, False, contacts, 25.0, 1e-12, True)  # fmt: skip
+    assert changes == 1
+    assert contacts.support[0, 1] == 3 and contacts.tangent[0, 1] == R.NO_WALL
+    assert contacts.slip[0, 1] == 0.0 and contacts.support[0, 0] == 0  # still on the side wall
+    # put back on the piston's surface: its rim at the new piston height
+    assert contacts.prescribed[0, 1] == pytest.approx(-0.04, abs=1e-12)
