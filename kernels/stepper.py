@@ -519,6 +519,20 @@ def _record_failure(failure, step, t, u, nb):
 
 
 @njit(cache=True)
+def _has_friction(walls):
+    """True when a wall of the table has the FRICTION law with mu > 0.
+
+    A function of its own so that the flag reaches ``_newton`` and ``verify_supports`` typed as
+    ``bool``: a local ``friction = False`` set in a loop is first seen as the literal ``False``, and
+    Numba compiled a second copy of each for it.
+    """
+    for w in range(walls.law.shape[0]):
+        if walls.law[w] == FRICTION and walls.mu[w] > 0.0:
+            return True
+    return False
+
+
+@njit(cache=True)
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
     bars, work, failure, rec,
@@ -541,10 +555,7 @@ def run_steps(
     saved_sup = np.empty((n, dim), np.int64)
     saved_tan = np.empty((n, dim), np.int64)
     saved_slip = np.empty((n, dim))
-    friction = False
-    for w in range(walls.law.shape[0]):
-        if walls.law[w] == FRICTION and walls.mu[w] > 0.0:
-            friction = True
+    friction = _has_friction(walls)
     lo = np.empty(dim)
     hi = np.empty(dim)
     counts = np.zeros(4, np.int64)
