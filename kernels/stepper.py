@@ -476,8 +476,9 @@ def _tighten(u, rp, bars, nb, fext, kv, tether, share, grow):
 
     A new tether gets the stiffness that would hold the particle's load within ``share Rp``: the
     sum of the magnitudes of its bar forces and its external load over ``share Rp`` [N/mm], and no
-    less than the virtual stiffness ``kv``; with ``grow``, one in place already is made TIGHTEN
-    times stiffer (else it is kept as the last pass left it).
+    less than the virtual stiffness ``kv``; one in place already is made ``grow`` times stiffer
+    (TIGHTEN, or 1: kept as the last pass left it; a float, not a bool, so that Numba compiles one
+    copy for both call sites instead of one per literal).
     """
     n = u.shape[0]
     dim = u.shape[1]
@@ -488,8 +489,7 @@ def _tighten(u, rp, bars, nb, fext, kv, tether, share, grow):
         if s <= (share * rp[i]) ** 2:
             continue
         if tether[i] > 0.0:
-            if grow:
-                tether[i] *= TIGHTEN
+            tether[i] *= grow
             continue
         f = 0.0
         for a in range(dim):
@@ -768,7 +768,7 @@ def run_steps(
                 fail_code = TOO_FAR
         if fail_code == TOO_FAR and relaxing and state.tightened[0] < MAX_TIGHTEN:
             # a pass moved a particle too far: tighten its tether and solve the pass again
-            _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, MAX_MOVE, True)
+            _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, MAX_MOVE, TIGHTEN)
             state.tightened[0] += 1
             fail_code = RETRY
         elif (fail_code == TOO_FAR or (fail_code == NO_CONVERGENCE and worst > 1.0
@@ -791,7 +791,7 @@ def run_steps(
             if go:
                 if dt > state.relax_dt[0]:
                     state.relax_dt[0] = dt
-                _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, RELAX_MOVE, False)
+                _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, RELAX_MOVE, 1.0)
                 state.relaxing[0] = 1
                 state.tightened[0] = 0
                 fail_code = RETRY
