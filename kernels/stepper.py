@@ -797,31 +797,24 @@ def run_steps(
                 fail_code = RETRY
         elif fail_code != DONE:
             state.far_ratio[0] = 0.0
-        if fail_code == RETRY:
-            # the same step or pass again from the same state, as a rearrangement pass
+        cut = fail_code != DONE and fail_code != RETRY and 0.5 * dt >= dt_floor
+        if fail_code == RETRY or cut:
+            # the same step (or pass) again from the same state (positions, supports, holds,
+            # predictor and bar states are as they were): as a rearrangement pass (RETRY), or as a
+            # sub-step of half the size (cut-back)
             _copy_2d(sup, saved_sup)
             _copy_2d(contacts.tangent, saved_tan)
             _copy_2d(contacts.slip, saved_slip)
             for i in range(n):
                 contacts.hold_until[i] = saved_hold[i]
             work.has_factor[0] = False
-            state.rebuilt[0] = 1  # the positions did not move: the triangulation still holds
-            continue
-        if fail_code != DONE:
-            if 0.5 * dt >= dt_floor:
-                # cut-back: the same step (or pass) again as a sub-step of half the size, from the
-                # same state (positions, supports, holds, predictor and bar states are as they were)
-                _copy_2d(sup, saved_sup)
-                _copy_2d(contacts.tangent, saved_tan)
-                _copy_2d(contacts.slip, saved_slip)
-                for i in range(n):
-                    contacts.hold_until[i] = saved_hold[i]
-                work.has_factor[0] = False
+            if cut:
                 state.dt[0] = 0.5 * dt
                 state.successes[0] = 0
                 state.cutbacks[0] += 1
-                state.rebuilt[0] = 1  # the positions did not move: the triangulation still holds
-                continue
+            state.rebuilt[0] = 1  # the positions did not move: the triangulation still holds
+            continue
+        if fail_code != DONE:
             _record_failure(failure, step, t_new, u, nb)
             return fail_code
         if relaxing:
