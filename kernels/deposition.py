@@ -663,8 +663,9 @@ def _stable_at(i, excluded, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, a
 
 @njit(cache=True)
 def _stability(width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive, out):
+    none = np.int64(-1)  # no particle excluded: typed int64, not the literal -1 (one compiled copy)
     for i in range(x.shape[0]):
-        out[i] = _stable_at(i, -1, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive) \
+        out[i] = _stable_at(i, none, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive) \
             if alive[i] else True
 
 
