@@ -471,14 +471,28 @@ def _count_bars(bars, nb, particles, out):
 
 
 @njit(cache=True)
-def _tighten(u, rp, bars, nb, fext, kv, tether, share, grow):
+def _particle_loads(fext, bars, nb, out):
+    """Each particle's load [N] into ``out``: the magnitude of its external load plus those of
+    its bars' forces."""
+    for i in range(fext.shape[0]):
+        s = 0.0
+        for a in range(fext.shape[1]):
+            s += fext[i, a] * fext[i, a]
+        out[i] = np.sqrt(s)
+    for e in range(nb):
+        out[bars.i[e]] += abs(bars.force[e])
+        out[bars.j[e]] += abs(bars.force[e])
+
+
+@njit(cache=True)
+def _tighten(u, rp, load, kv, tether, share, grow):
     """Tether each particle that moved more than ``share`` of its radius in ``u`` to its start.
 
-    A new tether gets the stiffness that would hold the particle's load within ``share Rp``: the
-    sum of the magnitudes of its bar forces and its external load over ``share Rp`` [N/mm], and no
-    less than the virtual stiffness ``kv``; one in place already is made ``grow`` times stiffer
-    (TIGHTEN, or 1: kept as the last pass left it; a float, not a bool, so that Numba compiles one
-    copy for both call sites instead of one per literal).
+    A new tether gets the stiffness that would hold the particle's ``load``
+    (:func:`_particle_loads`) within ``share Rp`` [N/mm], and no less than the virtual stiffness
+    ``kv``; one in place already is made ``grow`` times stiffer (TIGHTEN, or 1: kept as the last
+    pass left it; a float, not a bool, so that Numba compiles one copy for both call sites instead
+    of one per literal).
     """
     n = u.shape[0]
     dim = u.shape[1]
@@ -491,14 +505,7 @@ def _tighten(u, rp, bars, nb, fext, kv, tether, share, grow):
         if tether[i] > 0.0:
             tether[i] *= grow
             continue
-        f = 0.0
-        for a in range(dim):
-            f += fext[i, a] * fext[i, a]
-        f = np.sqrt(f)
-        for e in range(nb):
-            if bars.i[e] == i or bars.j[e] == i:
-                f += abs(bars.force[e])
-        tether[i] = max(f / (share * rp[i]), kv)
+        tether[i] = max(load[i] / (share * rp[i]), kv)
 
 
 @njit(cache=True)
@@ -768,7 +775,8 @@ def run_steps(
                 fail_code = TOO_FAR
         if fail_code == TOO_FAR and relaxing and state.tightened[0] < MAX_TIGHTEN:
             # a pass moved a particle too far: tighten its tether and solve the pass again
-            _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, MAX_MOVE, TIGHTEN)
+            _particle_loads(particles.fext, bars, nb, fsum)
+            _tighten(u, rp, fsum, materials.kv, state.tether, MAX_MOVE, TIGHTEN)
             state.tightened[0] += 1
             fail_code = RETRY
         elif (fail_code == TOO_FAR or (fail_code == NO_CONVERGENCE and worst > 1.0
@@ -780,7 +788,7 @@ def run_steps(
             for w in range(n_walls):
                 winc = max(winc, abs(off_new[w] - off_old[w]))
             if (state.rested[0] == 0 and state.passes[0] < MAX_PASSES
-                    and np.sqrt(worst) * MAX_MOVE * rp[failure.particle[0]] > JUMP * winc):
+                    and ratio * MAX_MOVE * rp[failure.particle[0]] > JUMP * winc):
                 if state.relax_dt[0] > 0.0 and dt <= state.relax_dt[0] * (1.0 + 1e-12):
                     go = True  # already found not to shrink at this sub-step
                 elif state.far_ratio[0] > 0.0 and ratio > SHRINK * state.far_ratio[0]:
@@ -791,7 +799,8 @@ def run_steps(
             if go:
                 if dt > state.relax_dt[0]:
                     state.relax_dt[0] = dt
-                _tighten(u, rp, bars, nb, particles.fext, materials.kv, state.tether, RELAX_MOVE, 1.0)
+                _particle_loads(particles.fext, bars, nb, fsum)
+                _tighten(u, rp, fsum, materials.kv, state.tether, RELAX_MOVE, 1.0)
                 state.relaxing[0] = 1
                 state.tightened[0] = 0
                 fail_code = RETRY
@@ -817,22 +826,18 @@ def run_steps(
         if fail_code != DONE:
             _record_failure(failure, step, t_new, u, nb)
             return fail_code
+        # accept the step, or the rearrangement pass (the particles move, time and the walls
+        # stand still)
+        for e in range(nb):
+            for c in range(3):  # the start of each bar's angle solve in the next step
+                edge_w[bars.keep[e], c] = bars.w[e, c]
+        state.far_ratio[0] = 0.0
+        rest = False
         if relaxing:
-            # accept the rearrangement pass: the particles move, time and the walls stand still
-            for e in range(nb):
-                for c in range(3):
-                    edge_w[bars.keep[e], c] = bars.w[e, c]
             # Each tether is resized to the force it held over RELAX_MOVE Rp, so that the next
             # pass moves its particle about that far again; the packing is at rest when no tether
             # holds more than REST_SHARE of its particle's load (the bars hold them all).
-            for i in range(n):
-                fsum[i] = 0.0
-                for a in range(dim):
-                    fsum[i] += particles.fext[i, a] * particles.fext[i, a]
-                fsum[i] = np.sqrt(fsum[i])
-            for e in range(nb):
-                fsum[bars.i[e]] += abs(bars.force[e])
-                fsum[bars.j[e]] += abs(bars.force[e])
+            _particle_loads(particles.fext, bars, nb, fsum)
             rest = state.tightened[0] == 0
             for i in range(n):
                 s = 0.0
@@ -847,77 +852,68 @@ def run_steps(
                         state.tether[i] = held / (RELAX_MOVE * rp[i])
                     else:
                         state.tether[i] = 0.0  # it holds almost nothing: untie
-            box_bounds(walls, off_new, lo, hi)
-            worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
-                                             numerics.overlap_rtol)
-            if worst > state.max_overlap[0]:
-                state.max_overlap[0] = worst
-            state.relaxing[0] = 0
-            state.passes[0] += 1
-            state.rearrangements[0] += 1
-            state.far_ratio[0] = 0.0
-            if rest:
-                state.rested[0] = 1  # at rest: a jump left belongs to the step (cut-back)
-                state.relax_dt[0] = 0.0
-            work.has_factor[0] = False
-            continue
-        # accept the step
-        for e in range(nb):
-            for c in range(3):  # the start of each bar's angle solve in the next step
-                edge_w[bars.keep[e], c] = bars.w[e, c]
-        if dt < schedule.dt * (1.0 - 1e-12):
-            state.substeps[0] += 1
-        if dt < state.min_dt[0]:
-            state.min_dt[0] = dt
-        if dt > state.max_dt[0]:
-            state.max_dt[0] = dt
-        if state.dt[0] < schedule.dt:
-            # the sub-step grows back after GROW_AFTER successes in a row
-            state.successes[0] += 1
-            if state.successes[0] >= GROW_AFTER:
-                state.dt[0] = min(2.0 * state.dt[0], schedule.dt)
-                state.successes[0] = 0
-        # score the predictor candidates on this step's free increments, then add it to the history
-        for k in range(N_PRED_KINDS):
-            perr[k] = 0.0
-        for i in range(n):
+        else:
+            if dt < schedule.dt * (1.0 - 1e-12):
+                state.substeps[0] += 1
+            if dt < state.min_dt[0]:
+                state.min_dt[0] = dt
+            if dt > state.max_dt[0]:
+                state.max_dt[0] = dt
+            if state.dt[0] < schedule.dt:
+                # the sub-step grows back after GROW_AFTER successes in a row
+                state.successes[0] += 1
+                if state.successes[0] >= GROW_AFTER:
+                    state.dt[0] = min(2.0 * state.dt[0], schedule.dt)
+                    state.successes[0] = 0
+            # score the predictor candidates on this step's free increments, then add it to the history
             for k in range(N_PRED_KINDS):
-                s = 0.0
-                for a in range(dim):
-                    free = u[i, a] if sup[i, a] == NO_WALL else 0.0
-                    ea = free - _predict(hist, wts, i, a, k)
-                    s += ea * ea
-                perr[k] += s
-        best = 0
-        for k in range(1, N_PRED_KINDS):
-            if predictor.count[0] >= PRED_NEEDS[k] and perr[k] < perr[best]:
-                best = k
-        predictor.kind[0] = best
-        for i in range(n):
-            for a in range(dim):
-                pos[i, a] = x0[i, a] + u[i, a]
-                for k in range(hist.shape[0] - 1, 0, -1):
-                    hist[k, i, a] = hist[k - 1, i, a]
-                hist[0, i, a] = u[i, a] if sup[i, a] == NO_WALL else 0.0
-        for k in range(hist.shape[0] - 1, 0, -1):
-            predictor.dts[k] = predictor.dts[k - 1]
-        predictor.dts[0] = dt
-        predictor.count[0] += 1
-        if state.passes[0] > 0 or state.relax_dt[0] > 0.0:  # the step is through: untie
+                perr[k] = 0.0
             for i in range(n):
-                state.tether[i] = 0.0
-            state.passes[0] = 0
-            state.relax_dt[0] = 0.0
-            state.rested[0] = 0
-        state.far_ratio[0] = 0.0
-        if res > state.max_residual[0]:
-            state.max_residual[0] = res
-        state.last_residual[0] = res
+                for k in range(N_PRED_KINDS):
+                    s = 0.0
+                    for a in range(dim):
+                        free = u[i, a] if sup[i, a] == NO_WALL else 0.0
+                        ea = free - _predict(hist, wts, i, a, k)
+                        s += ea * ea
+                    perr[k] += s
+            best = 0
+            for k in range(1, N_PRED_KINDS):
+                if predictor.count[0] >= PRED_NEEDS[k] and perr[k] < perr[best]:
+                    best = k
+            predictor.kind[0] = best
+            for i in range(n):
+                for a in range(dim):
+                    pos[i, a] = x0[i, a] + u[i, a]
+                    for k in range(hist.shape[0] - 1, 0, -1):
+                        hist[k, i, a] = hist[k - 1, i, a]
+                    hist[0, i, a] = u[i, a] if sup[i, a] == NO_WALL else 0.0
+            for k in range(hist.shape[0] - 1, 0, -1):
+                predictor.dts[k] = predictor.dts[k - 1]
+            predictor.dts[0] = dt
+            predictor.count[0] += 1
+            if state.passes[0] > 0 or state.relax_dt[0] > 0.0:  # the step is through: untie
+                for i in range(n):
+                    state.tether[i] = 0.0
+                state.passes[0] = 0
+                state.relax_dt[0] = 0.0
+                state.rested[0] = 0
+            if res > state.max_residual[0]:
+                state.max_residual[0] = res
+            state.last_residual[0] = res
         box_bounds(walls, off_new, lo, hi)
         worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
                                          numerics.overlap_rtol)
         if worst > state.max_overlap[0]:
             state.max_overlap[0] = worst
+        if relaxing:
+            state.relaxing[0] = 0
+            state.passes[0] += 1
+            state.rearrangements[0] += 1
+            if rest:
+                state.rested[0] = 1  # at rest: a jump left belongs to the step (cut-back)
+                state.relax_dt[0] = 0.0
+            work.has_factor[0] = False
+            continue
         state.t[0] = t_new
         state.step[0] = step
         state.nbars[0] = nb_lattice
