@@ -248,6 +248,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         dt_s=float(dt),
         dt=1.0,
         ramp=float(c.gravity_ramp_s / dt),
+        step_tol=float(c.step_tolerance) if c.adaptive else 0.0,
+        dt_max=float(c.dt_max_s / dt) if c.adaptive else 1.0,
     )
     rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
     state = R.new_state(n)
@@ -355,7 +357,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         raise failed(outside)
     steps = _steps_frame(cfg, packing, rec, dt, h0, width)
     summary = {
-        "steps": int(n_steps),
+        "steps": int(state.step[0]),  # accepted steps (sub-steps and adaptive steps included)
         "final_compaction_degree": float(n_steps * dz / h0),
         "max_residual": float(state.max_residual[0]),
         "max_core_overlap_mm": float(state.max_overlap[0]),
@@ -368,6 +370,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         "verification_resolves": int(state.verify[0]),
         "substeps": int(state.substeps[0]),
         "cutbacks": int(state.cutbacks[0]),
+        "rejected_steps": int(state.rejected[0]),
         "rearrangements": int(state.rearrangements[0]),
         "min_dt_s": float(state.min_dt[0] * dt),
         "max_dt_s": float(state.max_dt[0] * dt),

@@ -139,6 +139,12 @@ class CompactionConfig:
     # count; 0.5 for bars in every direction) keeps all its Delaunay edges as virtual bars; 0: never
     # (the default: it moves paper-section4's means by up to 2.9 standard errors, docs/model.md)
     min_bracing: float = 0.0
+    # error-controlled steps (docs/model.md): from dt_s, each step set by its local error estimate
+    # (step_tolerance, a share of the particle radius), never longer than dt_max_s nor shorter
+    # than min_substep_ratio x dt_s; false: fixed steps of dt_s
+    adaptive: bool = False
+    step_tolerance: float = 1e-3
+    dt_max_s: float = 1e-3
 
 
 # the contact laws a wall may follow along its plane (kernels.records.WALL_LAWS)
@@ -215,6 +221,8 @@ _POSITIVE = {
     "compaction.cutoff_growth",
     "compaction.max_verification_loops",
     "compaction.min_substep_ratio",
+    "compaction.step_tolerance",
+    "compaction.dt_max_s",
     "ensemble.realizations",
     "output.record_every",
     "packing.max_removal_attempts",
@@ -251,6 +259,10 @@ _OMITTED_AT_DEFAULT = {
     ("packing", "max_falls"): 10,
     ("compaction", "min_bracing"): 0.0,
     ("compaction", "gravity_ramp_s"): 0.0,
+    # fixed steps are the steps of every run before the adaptive ones
+    ("compaction", "adaptive"): False,
+    ("compaction", "step_tolerance"): 1e-3,
+    ("compaction", "dt_max_s"): 1e-3,
     # smooth walls are the walls of every run before the wall laws
     ("walls", "side"): "smooth",
     ("walls", "floor"): "smooth",
@@ -418,6 +430,31 @@ def validate(cfg: Config) -> Config:
             f"particle radius ({rmin:.4g} mm), too coarse for the incremental lattice; at "
             f"velocity_mm_s = {c.velocity_mm_s:g} use dt_s <= {MAX_STEP_RADIUS * rmin / c.velocity_mm_s:.3g}",
         )
+    if c.adaptive:
+        if not c.step_tolerance < 1.0:
+            raise ConfigError(
+                "compaction.step_tolerance", c.step_tolerance,
+                "must be below 1 (the local error allowed a step, a share of the particle radius)",
+            )  # fmt: skip
+        if not c.step_tolerance > c.tolerance:
+            raise ConfigError(
+                "compaction.step_tolerance", c.step_tolerance,
+                f"must be above compaction.tolerance ({c.tolerance:g}): Newton leaves errors of "
+                "that relative size in the increments the error estimate compares",
+            )  # fmt: skip
+        if not c.dt_max_s >= c.dt_s:
+            raise ConfigError(
+                "compaction.dt_max_s", c.dt_max_s,
+                f"must be at least compaction.dt_s ({c.dt_s:g}), the first step of the adaptive control",
+            )  # fmt: skip
+        if c.velocity_mm_s * c.dt_max_s > MAX_STEP_RADIUS * rmin:
+            raise ConfigError(
+                "compaction.dt_max_s", c.dt_max_s,
+                f"the largest piston step v dt_max = {c.velocity_mm_s * c.dt_max_s:.4g} mm exceeds "
+                f"{MAX_STEP_RADIUS:g} x the smallest particle radius ({rmin:.4g} mm); at "
+                f"velocity_mm_s = {c.velocity_mm_s:g} use dt_max_s <= "
+                f"{MAX_STEP_RADIUS * rmin / c.velocity_mm_s:.3g}",
+            )  # fmt: skip
     if not c.bar_cutoff >= 1.0:
         raise ConfigError("compaction.bar_cutoff", c.bar_cutoff, "must be at least 1 (bars shorter than touching are kept)")
     if not c.cutoff_growth > 1.0:

@@ -173,6 +173,10 @@ class Schedule(NamedTuple):
     dt_s: float  # seconds per tick
     dt: float  # the step [ticks]
     ramp: float  # the external load grows linearly to Particles.fext_full over this time [ticks]
+    # adaptive steps (kernels.stepper, docs/model.md): the local error allowed, a share of each
+    # particle's radius (0: fixed steps of dt), and the largest step [ticks]
+    step_tol: float
+    dt_max: float
 
 
 class State(NamedTuple):
@@ -208,6 +212,12 @@ class State(NamedTuple):
     rested: np.ndarray  # 1: the last pass found rest, the jump left belongs to the step
     tightened: np.ndarray  # tether tightenings of the current pass
     tether: np.ndarray  # (n,) each particle's tether stiffness in a pass [N/mm] (0: none)
+    # adaptive steps: steps refused for their error estimate, and the estimate (over the tolerance)
+    # and the step [ticks] of the last refusal (0: the last attempt was not refused)
+    rejected: np.ndarray
+    err_rej: np.ndarray
+    dt_rej: np.ndarray
+    jumped: np.ndarray  # 1: the last step was accepted with an error that halving did not shrink
 
 
 class Failure(NamedTuple):
@@ -304,7 +314,8 @@ def new_state(n: int) -> State:
         max_overlap=f1(), last_residual=f1(), dt=np.ones(1), successes=i1(), cutbacks=i1(),
         substeps=i1(), min_dt=np.full(1, np.inf), max_dt=f1(), braced=i1(), relaxing=i1(),
         passes=i1(), rearrangements=i1(), relax_dt=f1(), far_ratio=f1(), rested=i1(),
-        tightened=i1(), tether=np.zeros(n),
+        tightened=i1(), tether=np.zeros(n), rejected=i1(), err_rej=f1(), dt_rej=f1(),
+        jumped=i1(),
     )  # fmt: skip
 
 

@@ -21,7 +21,7 @@ from numba import njit
 from kernels.assembly import assemble, assemble_nd, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
-from kernels.records import FRICTION, NO_WALL
+from kernels.records import FRICTION, NO_WALL, Materials
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
 from kernels.verification import (
     assign_supports,
@@ -83,6 +83,25 @@ HOLD_SHARE = 1e-2
 
 # a sub-step cut back after a failure grows back (doubles) after this many successes in a row
 GROW_AFTER = 2
+
+# Adaptive steps (Schedule.step_tol > 0; docs/model.md). The local error of a step is estimated by
+# the difference between the Newton predictor (an explicit extrapolation of the last free
+# increments, _predict) and the solution, the largest over the particles in units of each one's
+# radius Rp: for smooth creep both the predictor's error and the backward-Euler dashpot rate's
+# (Eq. 8) local error are O(dt^2), so the difference measures the step's local error (Milne's
+# device; Hairer, Norsett and Wanner, Solving ODEs I, 2nd ed., III.5, and the step-size
+# controller of II.4). A step whose estimate exceeds Schedule.step_tol is refused and taken again
+# at dt * max(FAC_MIN, SAFETY (tol / err)^(1/2)); an accepted one sets the next step by the same
+# rule, at most FAC_MAX times longer and never past Schedule.dt_max. A refused step whose retry at
+# a shorter step shrank its estimate by less than the square root of the step ratio holds a jump
+# that does not belong to the step (a support released, a contact lost: the same for any step) and
+# is accepted; so is the next step, whose predictor extrapolates that jump, both at the same step.
+# The estimate's floor is Newton's own error in the increments (compaction.tolerance): measured on
+# paper-section4, a tolerance of 1e-4 Rp drove the steps down to 1e-8 s, 1e-3 does not. Adaptive
+# steps also keep the virtual bars' drag of fixed steps of Schedule.dt (run_steps, docs/model.md).
+SAFETY = 0.8
+FAC_MIN = 0.2
+FAC_MAX = 2.0
 
 # Newton iterations with free bar typing before the types are frozen for the step
 FREEZE_AFTER = 4
@@ -228,6 +247,23 @@ def _woodbury(abf, hb, first, rows, wbuf, x):
     for k in range(m):
         for j in range(ndof):
             x[j] -= wz[k * ndof + j] * wr[k]
+
+
+@njit(cache=True)
+def _step_error(u, sup, hist, wts, kind, rp):
+    """The largest difference between the solved and the predicted free increment of a particle,
+    over its radius (the adaptive steps' local error estimate)."""
+    worst = 0.0
+    for i in range(u.shape[0]):
+        s = 0.0
+        for a in range(u.shape[1]):
+            if sup[i, a] == NO_WALL:
+                e = u[i, a] - _predict(hist, wts, i, a, kind)
+                s += e * e
+        q = s / (rp[i] * rp[i])
+        if q > worst:
+            worst = q
+    return np.sqrt(worst)
 
 
 @njit(cache=True)
@@ -605,6 +641,7 @@ def run_steps(
     brace_kept = np.empty(ne, np.bool_)
     # the smallest sub-step a cut-back may take [ticks]; ROUNDOFF-proof against halvings of dt
     dt_floor = schedule.dt * numerics.min_substep_ratio * (1.0 - 1e-12)
+    adaptive = schedule.step_tol > 0.0
     while state.t[0] < schedule.t_end:
         step = state.step[0] + 1
         t_old = state.t[0]
@@ -619,6 +656,14 @@ def run_steps(
             dt = t_next - t_old
         t_new = t_old + dt
         dt_s = dt * schedule.dt_s  # a rearrangement pass keeps the sub-step's dashpot rate (Eq. 8)
+        hold_ticks = HOLD_TICKS * max(1.0, dt)  # at least HOLD_TICKS of the step of fixed steps
+        mat = materials
+        if adaptive:
+            # A virtual bar resists only the step's increment, kv (d_start - d) (section 3.3): a
+            # drag of coefficient kv dt_s. Adaptive steps keep that of steps of Schedule.dt, so
+            # that the equations are those of fixed steps of compaction.dt_s (docs/model.md).
+            mat = Materials(materials.ks, materials.E, materials.eta,
+                            materials.kv * schedule.dt / dt, materials.wall_strength)
         if state.relaxing[0] != 0:
             t_new = t_old  # a rearrangement pass: the walls stand still
         if schedule.ramp > 0.0:  # the self-weight switched on over schedule.ramp (a pass
@@ -708,7 +753,7 @@ def run_steps(
                 else:
                     # a re-solve after a support change starts from the last solution
                     status, its, res, fref, drel = _newton(
-                        x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls,
+                        x0, u, bars, nb, lattice, particles, mat, numerics, dt_s, walls,
                         contacts, work, state, friction,
                     )
                     if status == NEWTON_SINGULAR:
@@ -732,7 +777,7 @@ def run_steps(
                         fref1 = fref
                 changes = verify_supports(
                     x0, u, rp, walls, off_new, t_new, work.g, lattice.perm, materials.wall_strength,
-                    numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, HOLD_TICKS,
+                    numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, hold_ticks,
                     HOLD_SHARE * fref, friction,
                 )
                 if changes == 0:
@@ -776,7 +821,7 @@ def run_steps(
         if fail_code == TOO_FAR and relaxing and state.tightened[0] < MAX_TIGHTEN:
             # a pass moved a particle too far: tighten its tether and solve the pass again
             _particle_loads(particles.fext, bars, nb, fsum)
-            _tighten(u, rp, fsum, materials.kv, state.tether, MAX_MOVE, TIGHTEN)
+            _tighten(u, rp, fsum, mat.kv, state.tether, MAX_MOVE, TIGHTEN)
             state.tightened[0] += 1
             fail_code = RETRY
         elif (fail_code == TOO_FAR or (fail_code == NO_CONVERGENCE and worst > 1.0
@@ -800,14 +845,22 @@ def run_steps(
                 if dt > state.relax_dt[0]:
                     state.relax_dt[0] = dt
                 _particle_loads(particles.fext, bars, nb, fsum)
-                _tighten(u, rp, fsum, materials.kv, state.tether, RELAX_MOVE, 1.0)
+                _tighten(u, rp, fsum, mat.kv, state.tether, RELAX_MOVE, 1.0)
                 state.relaxing[0] = 1
                 state.tightened[0] = 0
                 fail_code = RETRY
         elif fail_code != DONE:
             state.far_ratio[0] = 0.0
         cut = fail_code != DONE and fail_code != RETRY and 0.5 * dt >= dt_floor
-        if fail_code == RETRY or cut:
+        reject = False
+        err = 0.0  # the step's error estimate over the tolerance (adaptive steps)
+        if adaptive and fail_code == DONE and not relaxing:
+            if predictor.count[0] >= PRED_NEEDS[1]:
+                err = _step_error(u, sup, hist, wts, predictor.kind[0], rp) / schedule.step_tol
+            if err > 1.0 and state.jumped[0] == 0 and 0.5 * dt >= dt_floor:
+                reject = not (state.err_rej[0] > 0.0
+                              and err > state.err_rej[0] * np.sqrt(dt / state.dt_rej[0]))
+        if fail_code == RETRY or cut or reject:
             # the same step (or pass) again from the same state (positions, supports, holds,
             # predictor and bar states are as they were): as a rearrangement pass (RETRY), or as a
             # sub-step of half the size (cut-back)
@@ -821,6 +874,12 @@ def run_steps(
                 state.dt[0] = 0.5 * dt
                 state.successes[0] = 0
                 state.cutbacks[0] += 1
+            if reject:
+                state.dt[0] = max(dt * max(FAC_MIN, SAFETY / np.sqrt(err)), dt_floor)
+                state.err_rej[0] = err
+                state.dt_rej[0] = dt
+                state.rejected[0] += 1
+                state.successes[0] = 0  # no growth at the next accepted step
             state.rebuilt[0] = 1  # the positions did not move: the triangulation still holds
             continue
         if fail_code != DONE:
@@ -859,7 +918,26 @@ def run_steps(
                 state.min_dt[0] = dt
             if dt > state.max_dt[0]:
                 state.max_dt[0] = dt
-            if state.dt[0] < schedule.dt:
+            if adaptive:
+                # the next step from this one's error estimate; a step cut short by a record or a
+                # stop does not shrink the next one on its own account
+                if state.jumped[0] != 0 or (err > 1.0 and state.err_rej[0] > 0.0):
+                    fac = 1.0  # a jump's step, or the step after it: the same step again
+                    state.jumped[0] = 1 - state.jumped[0]
+                elif predictor.count[0] >= PRED_NEEDS[1]:
+                    fac = min(FAC_MAX, SAFETY / np.sqrt(err)) if err > 0.0 else FAC_MAX
+                    fac = max(FAC_MIN, fac)
+                else:
+                    fac = 1.0  # no estimate yet
+                new_dt = dt * fac
+                if dt < state.dt[0] * (1.0 - 1e-12):
+                    new_dt = min(state.dt[0], new_dt)
+                state.successes[0] += 1
+                if state.successes[0] < GROW_AFTER and new_dt > dt:
+                    new_dt = dt  # no growth right after a cut-back or a refusal
+                state.dt[0] = min(max(new_dt, dt_floor), schedule.dt_max)
+                state.err_rej[0] = 0.0
+            elif state.dt[0] < schedule.dt:
                 # the sub-step grows back after GROW_AFTER successes in a row
                 state.successes[0] += 1
                 if state.successes[0] >= GROW_AFTER:
@@ -919,7 +997,7 @@ def run_steps(
         state.nbars[0] = nb_lattice
         steps_this_call += 1
         if rk < nrec and schedule.record_t[rk] <= t_new:
-            reactions(work.g, lattice.perm, contacts, u, materials.kv, walls)
+            reactions(work.g, lattice.perm, contacts, u, mat.kv, walls)
             _count_bars(bars, nb_lattice, particles, counts)
             rec[rk, R_STEP] = step
             rec[rk, R_T] = t_new

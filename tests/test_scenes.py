@@ -50,7 +50,12 @@ def test_a_few_steps_run_clean(path):
     cfg = _few_steps(path)
     res = simulate_realization(cfg, seed=1)
     assert res.run["status"] == "ok", res.run["error"]
-    assert res.run["steps"] == 4
+    # four steps of dt_s, or more when one is cut back into sub-steps (steps counts those too)
+    assert res.run["steps"] >= 4
+    c = cfg.compaction
+    assert res.run["final_compaction_degree"] == pytest.approx(
+        4 * c.velocity_mm_s * c.dt_s / cfg.scene.height_mm, rel=1e-9
+    )
     assert res.run["n_particles"] >= 2
     numeric = res.steps.select_dtypes("number").to_numpy()
     assert np.isfinite(numeric).all()

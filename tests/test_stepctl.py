@@ -95,14 +95,15 @@ def test_cut_back_completes_what_a_full_step_cannot(tmp_path):
     res, runs, steps, _ = simulate(tmp_path / "cut", *coarse)
     assert res.exit_code == 0, res.output
     r = runs.iloc[0]
-    assert r.cutbacks > 0 and r.substeps > 0 and r.steps == 10
+    # the sub-steps count as steps: more steps than the ten of the schedule
+    assert r.cutbacks > 0 and r.substeps > 0 and r.steps > 10
     assert r.min_dt_s < r.dt_s and r.max_dt_s == pytest.approx(r.dt_s, rel=1e-12)
     # ten records at 3, 6, ..., 30 %: record_every = 0.01 rounded to whole steps of 3 %; the
     # degrees are those of whole steps (1e-12: the round-off of dz k / h0)
     np.testing.assert_allclose(steps.compaction_degree, 0.03 * np.arange(1, 11), rtol=1e-12)
     np.testing.assert_allclose(steps.time_s, 0.02 * np.arange(1, 11), rtol=1e-12)
     # the kernel's step counter counts the sub-steps too: more steps than the ten of the schedule
-    assert np.all(np.diff(steps.step) >= 1) and steps.step.iloc[-1] > 10
+    assert np.all(np.diff(steps.step) >= 1) and steps.step.iloc[-1] == r.steps
     assert (steps.residual <= 1e-4).all()  # compaction.tolerance of the smoke scene
 
 
@@ -110,10 +111,16 @@ def test_cut_back_completes_what_a_full_step_cannot(tmp_path):
     "key, value",
     [("compaction.min_substep_ratio", "0"), ("compaction.min_substep_ratio", "-0.5"),
      ("compaction.min_substep_ratio", "2"), ("compaction.min_bracing", "-0.1"),
-     ("compaction.min_bracing", "0.5")],
+     ("compaction.min_bracing", "0.5"), ("compaction.step_tolerance", "0"),
+     ("compaction.step_tolerance", "1.5"), ("compaction.dt_max_s", "-0.001"),
+     ("compaction.dt_max_s", "0.0001"), ("compaction.dt_max_s", "1.0"), ("compaction.adaptive", "1")],
 )  # fmt: skip
 def test_bad_step_control_values_exit_2(tmp_path, key, value):
-    res = CliRunner().invoke(main, ["check", str(SMOKE), "--set", f"{key}={value}"])
+    # the adaptive keys are checked against each other with the adaptive steps on: dt_max_s below
+    # dt_s (2e-3 in the smoke scene), or a largest piston step past half the smallest radius
+    adaptive_key = key in ("compaction.step_tolerance", "compaction.dt_max_s")
+    on = ["--set", "compaction.adaptive=true"] if adaptive_key else []
+    res = CliRunner().invoke(main, ["check", str(SMOKE), *on, "--set", f"{key}={value}"])
     assert res.exit_code == 2
     assert key in res.output and value in res.output
 

@@ -87,7 +87,10 @@ def command(
     last = s.iloc[-1]
     click.echo(
         f"{cfg.scene.name}: {run['n_particles']} particles, initial porosity "
-        f"{run['initial_porosity']:.4f}; {run['steps']} steps of {run['dt_s']:.3g} s in "
+        f"{run['initial_porosity']:.4f}; {run['steps']} "
+        + (f"adaptive steps (mean {last.time_s / max(run['steps'], 1):.3g} s)"
+           if cfg.compaction.adaptive else f"steps of {run['dt_s']:.3g} s")
+        + f" in "
         f"{run['wall_s']:.2f} s ({run['compaction_wall_s'] / max(run['steps'], 1) * 1e6:.0f} us/step)"
     )
     click.echo(
@@ -105,5 +108,7 @@ def command(
         f"  step control: {run['substeps']} sub-steps, {run['cutbacks']} cut-backs, steps from "
         f"{run['min_dt_s']:.3g} to {run['max_dt_s']:.3g} s, {run['rearrangements']} rearrangement "
         f"passes"
+        + (f", {run['rejected_steps']} steps refused for their error (adaptive, tolerance "
+           f"{cfg.compaction.step_tolerance:g})" if cfg.compaction.adaptive else "")
     )
     click.echo(f"tables in {out}/")
