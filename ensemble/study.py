@@ -62,6 +62,7 @@ from ensemble.tables import (
     SE_QUANTITIES,
     SHARE_QUANTITIES,
     STUDY_ZERO,
+    rung_label,
 )
 from ensemble.tables import STUDY_SHORT_NAMES as _SHORT
 
@@ -122,6 +123,9 @@ class Recommendation:
     reference_dt_s: float
     ensemble_dt_s: float
     text: str
+    # "fixed" (dt_s) or "adaptive" (step_tolerance, from dt_s = the reference's dt)
+    mode: str = "fixed"
+    step_tolerance: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -170,6 +174,20 @@ def dt_dirname(dt_s: float) -> str:
 # ---------------------------------------------------------------------------------------------
 # Errors of the mean curves
 # ---------------------------------------------------------------------------------------------
+def rung_mode(key: float | tuple) -> tuple[str, float, float]:
+    """A rung's mode, ``dt_s`` and step tolerance: a float key is a fixed dt, a key
+    ``("adaptive", dt_s, step_tolerance)`` an adaptive run started at ``dt_s``."""
+    if isinstance(key, tuple):
+        return "adaptive", float(key[1]), float(key[2])
+    return "fixed", float(key), math.nan
+
+
+def rung_dirname(key: float | tuple) -> str:
+    """The rung's directory: ``dt=0.002`` or ``adaptive tol=0.001``."""
+    mode, dt_s, tol = rung_mode(key)
+    return dt_dirname(dt_s) if mode == "fixed" else f"adaptive tol={tol:.6g}"
+
+
 def _stats(e: np.ndarray) -> tuple[float, float]:
     e = e[np.isfinite(e)] if np.isfinite(e).any() else e
     if len(e) == 0:
@@ -272,8 +290,10 @@ def error_table(
         ``max_residual``, ``max_core_overlap_mm``, ``retriangulations``, ``reference``,
         ``within_tolerance``; sorted by case (first seen) then dt, coarsest first.
     """
-    dts = sorted(rungs, reverse=True)
-    ref_dt = dts[-1]
+    fixed = sorted((k for k in rungs if not isinstance(k, tuple)), reverse=True)
+    adaptive = sorted((k for k in rungs if isinstance(k, tuple)), key=lambda k: -k[2])
+    dts = [*fixed, *adaptive]  # the rungs: fixed dts coarsest first, then adaptive loosest first
+    ref_dt = fixed[-1]
     ok_sets = {dt: _ok_sets(runs) for dt, (_, runs) in rungs.items()}
     cases = list(dict.fromkeys(c for dt in dts for c in rungs[dt][1]["case"]))
     rows = []
@@ -298,13 +318,17 @@ def error_table(
             runs = runs[runs["case"] == case]
             ok_runs = runs[runs["status"] == "ok"]
             wall = pd.to_numeric(runs["wall_s"], errors="coerce")
+            mode, dt_s, step_tol = rung_mode(dt)
             row: dict[str, Any] = {
                 "case": case,
-                "dt_s": dt,
+                "mode": mode,
+                "dt_s": dt_s,
+                "step_tolerance": step_tol,
                 "dt_used_s": float(ok_runs["dt_s"].mean())
                 if "dt_s" in ok_runs and len(ok_runs)
                 else math.nan,
                 "steps": int(ok_runs["steps"].max()) if len(ok_runs) else 0,
+                "steps_mean": float(ok_runs["steps"].mean()) if len(ok_runs) else math.nan,
                 "realizations": int(len(runs)),
                 "ok": int(len(ok_runs)),
                 "compared": int(len(common)) if dt in alive else 0,
@@ -322,11 +346,13 @@ def error_table(
             rows.append(row)
     table = pd.DataFrame(rows)
     within = []
-    for _, group in table.groupby("case", sort=False):
-        # Finest first: a dt qualifies if it and every finer one (but the reference) are within.
+    for (_, mode), group in table.groupby(["case", "mode"], sort=False):
+        # Finest first: a dt qualifies if it and every finer one (but the reference) are within;
+        # an adaptive tolerance if it and every tighter one are.
         ok_so_far = True
         flags = {}
-        for i, row in group.sort_values("dt_s").iterrows():
+        order = "dt_s" if mode == "fixed" else "step_tolerance"
+        for i, row in group.sort_values(order).iterrows():
             if row["reference"]:
                 flags[i] = False
                 continue
@@ -408,11 +434,23 @@ def recommend(
     """The cheapest dt and n within tolerance, per case (module docstring); ``None`` if none."""
     out = []
     for case, group in study.groupby("case", sort=False):
-        ref_dt = float(group["dt_s"].min())
+        if "mode" not in group:
+            group = group.assign(mode="fixed", step_tolerance=math.nan)
+        ref_dt = float(group.loc[group["reference"], "dt_s"].iloc[0])
         ens = ensemble_table[ensemble_table["case"] == case]
         ens_dt = float(ens["dt_s"].iloc[0]) if len(ens) else ref_dt
+        # the cheapest of either kind: the coarsest fixed dt and the loosest adaptive tolerance
+        # within tolerance, whichever costs less run time a realization
         good = group[group["within_tolerance"]]
-        dt = float(good["dt_s"].max()) if len(good) else None
+        picks = []
+        fixed_good = good[good["mode"] == "fixed"]
+        if len(fixed_good):
+            picks.append(fixed_good.loc[fixed_good["dt_s"].idxmax()])
+        adaptive_good = good[good["mode"] == "adaptive"]
+        if len(adaptive_good):
+            picks.append(adaptive_good.loc[adaptive_good["step_tolerance"].idxmax()])
+        pick = min(picks, key=lambda r: r["wall_per_realization_s"]) if picks else None
+        dt = float(pick["dt_s"]) if pick is not None else None
         n = None
         n_estimate = None
         if len(ens):
@@ -435,18 +473,28 @@ def recommend(
         prel = f"{100 * tolerance.pressure_rel:g} %"
         label = f"case {case!r}: " if case else ""
         lines = []
-        if dt is None:
+        if pick is None:
             lines.append(
-                f"{label}no dt coarser than the reference {ref_dt:g} s stays within tolerance "
-                f"(shares and k0 within {share}, vertical pressure within {prel} of its peak); "
-                "refine the ladder below the reference to check it"
+                f"{label}no dt coarser than the reference {ref_dt:g} s"
+                + (" and no adaptive tolerance" if (group["mode"] == "adaptive").any() else "")
+                + f" stays within tolerance (shares and k0 within {share}, vertical pressure "
+                f"within {prel} of its peak); refine the ladder below the reference to check it"
             )
-        else:
-            row = group[group["dt_s"] == dt].iloc[0]
+        elif pick["mode"] == "fixed":
+            row = pick
             lines.append(
                 f"{label}dt = {dt:g} s ({row['steps']} steps, {row['wall_per_realization_s']:.3g} s "
                 f"a realization) is the coarsest whose mean curves stay within {share} (shares, "
                 f"k0) and {prel} (vertical pressure, of its peak) of the reference dt = {ref_dt:g} s"
+            )
+        else:
+            row = pick
+            lines.append(
+                f"{label}adaptive steps at compaction.step_tolerance = {row['step_tolerance']:g} "
+                f"(from dt = {dt:g} s; {row['steps_mean']:.0f} steps, "
+                f"{row['wall_per_realization_s']:.3g} s a realization) are the cheapest whose mean "
+                f"curves stay within {share} (shares, k0) and {prel} (vertical pressure, of its "
+                f"peak) of the reference dt = {ref_dt:g} s"
             )
         if n is not None:
             lines.append(
@@ -462,8 +510,8 @@ def recommend(
             )
         wall = None
         n_cost = n if n is not None else n_estimate
-        if dt is not None and n_cost is not None:
-            per = float(group.loc[group["dt_s"] == dt, "wall_per_realization_s"].iloc[0])
+        if pick is not None and n_cost is not None:
+            per = float(pick["wall_per_realization_s"])
             wall = per * n_cost
             how = "" if n is not None else ", n estimated"
             lines.append(
@@ -479,6 +527,10 @@ def recommend(
                 reference_dt_s=ref_dt,
                 ensemble_dt_s=ens_dt,
                 text="\n".join(lines),
+                mode=str(pick["mode"]) if pick is not None else "fixed",
+                step_tolerance=float(pick["step_tolerance"])
+                if pick is not None and pick["mode"] == "adaptive"
+                else None,
             )
         )
     return out
@@ -492,6 +544,7 @@ def run_study(
     out_dir: str | Path,
     *,
     dts: Sequence[float] | None = None,
+    tolerances: Sequence[float] = (),
     sizes: Sequence[int] | None = None,
     ensemble_dt_s: float | None = None,
     tolerance: Tolerance = Tolerance(),
@@ -514,6 +567,10 @@ def run_study(
         ``DIR/study.png``.
     dts : sequence of float, optional
         Time steps in s; default :func:`dt_ladder` of the config's dt. At least two.
+    tolerances : sequence of float, optional
+        Adaptive step tolerances (``compaction.step_tolerance``) run beside the dt ladder on the
+        same seeds, each from ``dt_s`` = the finest dt (the reference's equations, docs/model.md)
+        with the config's ``compaction.dt_max_s``, in ``DIR/adaptive tol=<value>/``.
     sizes : sequence of int, optional
         Ensemble sizes for the standard error; the study runs ``max(sizes)`` realizations at every
         dt. Default :func:`size_ladder` of ``ensemble.realizations``.
@@ -553,21 +610,26 @@ def run_study(
     if ens_dt not in dts:
         raise ConfigError("ensemble_dt_s", ensemble_dt_s, f"not one of the ladder's dts {dts}")
 
+    rung_keys: list[float | tuple] = list(dts)
+    for tol in sorted({float(t) for t in tolerances}, reverse=True):
+        rung_keys.append(("adaptive", dts[-1], tol))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if warm_up:
         _warm_up(apply_overrides(cfg, {"compaction.dt_s": dts[0]}), jobs, realization_fn)
-    ensembles: dict[float, EnsembleResult] = {}
+    ensembles: dict[float | tuple, EnsembleResult] = {}
     record_every: dict[str, float] = {}
-    for dt in dts:
-        cfg_dt = apply_overrides(
-            cfg, {"compaction.dt_s": dt, "ensemble.realizations": realizations}
-        )
+    for dt in rung_keys:
+        mode, dt_s, step_tol = rung_mode(dt)
+        over: dict[str, Any] = {"compaction.dt_s": dt_s, "ensemble.realizations": realizations}
+        if mode == "adaptive":
+            over.update({"compaction.adaptive": True, "compaction.step_tolerance": step_tol})
+        cfg_dt = apply_overrides(cfg, over)
         for case in plan_cases(cfg_dt):
             record_every[case.name] = case.cfg.output.record_every
         ensembles[dt] = run_ensemble(
             cfg_dt,
-            out_dir / dt_dirname(dt),
+            out_dir / rung_dirname(dt),
             jobs=jobs,
             fresh=fresh,
             realization_fn=realization_fn,
@@ -582,13 +644,17 @@ def run_study(
     study["recommended"] = False
     for rec in recs:
         if rec.dt_s is not None:
-            study.loc[(study["case"] == rec.case) & (study["dt_s"] == rec.dt_s), "recommended"] = (
-                True
-            )
+            at = (study["case"] == rec.case) & (study["mode"] == rec.mode)
+            if rec.mode == "fixed":
+                at &= study["dt_s"] == rec.dt_s
+            else:
+                at &= study["step_tolerance"] == rec.step_tolerance
+            study.loc[at, "recommended"] = True
 
     meta = {
         "study": {
             "dts": dts,
+            "tolerances": sorted({float(t) for t in tolerances}, reverse=True),
             "sizes": sizes,
             "ensemble_dt_s": ens_dt,
             "tolerance": dataclasses.asdict(tolerance),
@@ -653,7 +719,7 @@ def format_study(result: StudyResult) -> str:
         if case:
             lines.append(f"case {case}")
         head = (
-            f"{'dt_s':>9} {'steps':>6} {'wall/real s':>11} {'wall s':>8} {'ok':>5} "
+            f"{'rung':>11} {'steps':>6} {'wall/real s':>11} {'wall s':>8} {'ok':>5} "
             + " ".join(f"{_SHORT[q]:>7}" for q in SE_QUANTITIES)
             + f" {'residual':>9} {'overlap mm':>10}  within"
         )
@@ -666,16 +732,16 @@ def format_study(result: StudyResult) -> str:
                 cells = " ".join(f"{'ref':>7}" for _ in errs)
             flag = "ref" if row["reference"] else ("yes" if row["within_tolerance"] else "no")
             lines.append(
-                f"{row['dt_s']:>9.3g} {row['steps']:>6d} {row['wall_per_realization_s']:>11.3g} "
+                f"{rung_label(row):>11} {row['steps']:>6d} {row['wall_per_realization_s']:>11.3g} "
                 f"{row['wall_s']:>8.3g} {row['ok']:>2d}/{row['realizations']:<2d} {cells} "
                 f"{_fmt(row['max_residual']):>9} {_fmt(row['max_core_overlap_mm']):>10}  {flag}"
             )
         lines.append("RMS over the grid of the same errors:")
-        lines.append(f"{'dt_s':>9} " + " ".join(f"{_SHORT[q]:>7}" for q in SE_QUANTITIES))
+        lines.append(f"{'rung':>11} " + " ".join(f"{_SHORT[q]:>7}" for q in SE_QUANTITIES))
         for _, row in group[~group["reference"]].iterrows():
             errs = [row[f"{q}_err_rms"] for q in SHARE_QUANTITIES]
             errs.append(row["vertical_pressure_rel_err_rms"])
-            lines.append(f"{row['dt_s']:>9.3g} " + " ".join(f"{_fmt(e):>7}" for e in errs))
+            lines.append(f"{rung_label(row):>11} " + " ".join(f"{_fmt(e):>7}" for e in errs))
     ens = result.ensemble
     if len(ens):
         lines.append("")

@@ -98,3 +98,11 @@ STUDY_SHORT_NAMES = {
 }
 # Errors below this are round-off of curves that agree (1e-18 would squash a log axis)
 STUDY_ZERO = 1e-12
+
+
+def rung_label(row) -> str:
+    """``dt=0.002`` or ``tol=0.001`` (adaptive): a study rung (a row of study.parquet), for tables
+    and plots."""
+    if row.get("mode", "fixed") == "adaptive":
+        return f"tol={row['step_tolerance']:g}"
+    return f"dt={row['dt_s']:g}"

@@ -63,12 +63,17 @@ def linear_realization(cfg, seed, case="", realization=0, fail_at_dt=None, fail_
     interpolation onto the record grid is exact at any step count.
     """
     dt = cfg.compaction.dt_s
+    cheaper = 1.0
+    if cfg.compaction.adaptive:
+        # adaptive steps at tolerance tol: the error of fixed steps of tol, a third of the steps
+        dt = cfg.compaction.step_tolerance
+        cheaper = 3.0
     if fail_at_dt is not None and math.isclose(dt, fail_at_dt) and realization == fail_realization:
         run = dict.fromkeys(RUNS_COLUMNS)
         run.update(case=case, realization=realization, seed=seed, status="failed", error="test")
         run["wall_s"] = 0.0
         return RealizationResult(run=run, steps=pd.DataFrame())
-    steps = int(round(DURATION_S / dt))
+    steps = int(round(DURATION_S / dt / cheaper))
     z = noise(seed)
     k = np.arange(steps + 1)
     x = X_FINAL * k / steps
@@ -293,6 +298,31 @@ def test_recommendation_is_the_cheapest_within_tolerance(linear_study):
     assert (out / "study.png").stat().st_size > 0
     for dt in DTS:
         assert (out / dt_dirname(dt) / "runs.parquet").exists()
+
+
+def test_adaptive_tolerances_sit_beside_the_ladder_and_the_cheaper_kind_is_recommended(tmp_path):
+    """The stand-in's adaptive steps at tolerance tol have the error of fixed steps of tol at a
+    third of their steps: tol = 0.01 (10 steps, binder error 0.009) beats the coarsest fixed dt
+    within tolerance, 0.01 (30 steps); tol = 0.03 (error 0.029) is not within."""
+    result = run_study(
+        base_config(), tmp_path, dts=DTS, tolerances=[0.03, 0.01], sizes=[2, 4],
+        realization_fn=linear_realization, plot=True,
+    )  # fmt: skip
+    study = pd.read_parquet(tmp_path / "study.parquet")
+    assert study["mode"].tolist() == ["fixed"] * 5 + ["adaptive"] * 2
+    ad = study[study["mode"] == "adaptive"].set_index("step_tolerance")
+    assert (ad["dt_s"] == DTS[-1]).all()  # each from dt_s = the reference's dt
+    for tol in (0.03, 0.01):
+        assert ad.loc[tol, "steps"] == round(DURATION_S / tol / 3)
+        assert ad.loc[tol, "frac_binder_err_max"] == pytest.approx(C_BINDER * (tol - DTS[-1]), abs=1e-12)
+    assert ad["within_tolerance"].tolist() == [False, True]
+    (rec,) = result.recommendations
+    assert rec.mode == "adaptive" and rec.step_tolerance == 0.01 and rec.dt_s == DTS[-1]
+    assert study.loc[study["recommended"], "step_tolerance"].tolist() == [0.01]
+    text = (tmp_path / "study.txt").read_text()
+    assert "tol=0.01" in text and "compaction.step_tolerance = 0.01" in text
+    assert (tmp_path / "adaptive tol=0.01" / "runs.parquet").exists()
+    assert (tmp_path / "study.png").stat().st_size > 0
 
 
 def test_none_qualifies_is_said_and_the_study_resumes(linear_study):

@@ -48,6 +48,13 @@ def _ints(text: str | None, name: str) -> list[int] | None:
     + "). The finest is the reference.",
 )
 @click.option(
+    "--tolerances",
+    metavar="LIST",
+    help="Adaptive step tolerances (compaction.step_tolerance), comma-separated, run beside the "
+    "dt ladder on the same seeds, from dt_s = the finest dt up to compaction.dt_max_s; the "
+    "recommendation picks the cheapest of either kind.",
+)
+@click.option(
     "--sizes",
     metavar="LIST",
     help="Ensemble sizes for the standard error, e.g. 2,4,8; the study runs the largest at every "
@@ -74,6 +81,7 @@ def command(
     out: Path | None,
     jobs: int,
     dts: str | None,
+    tolerances: str | None,
     sizes: str | None,
     realizations: int | None,
     ensemble_dt: float | None,
@@ -84,7 +92,8 @@ def command(
 ) -> None:
     """Run CONFIG at a ladder of time steps with the same seeds and tell the cheapest settings.
 
-    Each dt is an ordinary ensemble in DIR/dt=<value>/ (re-running resumes). Writes
+    Each dt is an ordinary ensemble in DIR/dt=<value>/, each adaptive tolerance one in
+    DIR/adaptive tol=<value>/ (re-running resumes). Writes
     DIR/study.parquet (one row per dt: steps, run time, error of the mean curves against the finest
     dt, error indicators), DIR/study_ensemble.parquet (standard error against n),
     DIR/recommendation.json, DIR/study.txt and DIR/study.png, and prints the tables and the
@@ -95,6 +104,7 @@ def command(
     if not tolerance > 0:
         fail(f"--tolerance = {tolerance}: must be positive")
     dt_list = _floats(dts, "--dts")
+    tol_list = _floats(tolerances, "--tolerances") or []
     size_list = _ints(sizes, "--sizes")
     cfg = load(config, overrides, **{"ensemble.realizations": realizations})
     out_dir = out if out is not None else Path("results") / f"{config.stem}-study"
@@ -104,6 +114,7 @@ def command(
             cfg,
             out_dir,
             dts=dt_list,
+            tolerances=tol_list,
             sizes=size_list,
             ensemble_dt_s=ensemble_dt,
             tolerance=Tolerance(share=tolerance, pressure_rel=tolerance),
@@ -126,5 +137,5 @@ def command(
     click.echo(f"tables and plot in {out_dir}", err=True)
     failed = sum(int((~r.runs["status"].isin(("ok", "jammed"))).sum()) for r in result.ensembles.values())
     if failed:
-        click.echo(f"{failed} realization(s) failed (see DIR/dt=*/runs.parquet)", err=True)
+        click.echo(f"{failed} realization(s) failed (see the runs.parquet of each rung under DIR)", err=True)
         raise SystemExit(1)

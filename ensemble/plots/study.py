@@ -49,28 +49,46 @@ def plot_study(
     sizes = dict(zip(SE_QUANTITIES, (11, 10, 6, 7, 7), strict=True))
     from matplotlib.ticker import LogFormatterSciNotation, NullFormatter, NullLocator
 
+    from ensemble.tables import rung_label
+
     for row_axes, case in zip(axes, cases, strict=True):
         ax, bx = row_axes
-        group = study[(study["case"] == case) & ~study["reference"]].sort_values("dt_s")
+        rows = study[(study["case"] == case) & ~study["reference"]]
+        if "mode" not in rows:
+            rows = rows.assign(mode="fixed", step_tolerance=np.nan)
         ref = study[(study["case"] == case) & study["reference"]]
         columns = {q: f"{q}_err_max" for q in SHARE_QUANTITIES}
         columns[PRESSURE_QUANTITY] = "vertical_pressure_rel_err_max"
-        x = group["wall_per_realization_s"].to_numpy(float)
-        top = np.full(len(group), np.nan)
-        omitted = []
-        for q, col in columns.items():
-            y = group[col].to_numpy(float)
-            good = np.isfinite(x) & np.isfinite(y) & (y > STUDY_ZERO)
-            if not good.any():
-                omitted.append(_SHORT[q])
+        omitted = set(_SHORT[q] for q in columns)
+        # fixed dts as solid lines, adaptive tolerances (if any) as dashed lines of open markers
+        labelled = []
+        for mode, order, ls, face in (
+            ("fixed", "dt_s", "-", None), ("adaptive", "step_tolerance", "--", "none"),
+        ):  # fmt: skip
+            group = rows[rows["mode"] == mode].sort_values(order)
+            if not len(group):
                 continue
-            label = _SHORT[q] + (" (rel.)" if q == PRESSURE_QUANTITY else "")
-            ax.plot(x[good], y[good], marker=markers[q], ms=sizes[q], color=colors[q], label=label)
-            top = np.fmax(top, np.where(good, y, np.nan))
-        picked = group["recommended"] if "recommended" in group else [False] * len(group)
-        for xi, ti, dt, rec in zip(x, top, group["dt_s"], picked, strict=True):
-            if np.isfinite(xi) and np.isfinite(ti):
-                text = f"dt={dt:g}" + (" (recommended)" if rec else "")
+            x = group["wall_per_realization_s"].to_numpy(float)
+            top = np.full(len(group), np.nan)
+            for q, col in columns.items():
+                y = group[col].to_numpy(float)
+                good = np.isfinite(x) & np.isfinite(y) & (y > STUDY_ZERO)
+                if not good.any():
+                    continue
+                omitted.discard(_SHORT[q])
+                label = _SHORT[q] + (" (rel.)" if q == PRESSURE_QUANTITY else "")
+                if mode == "adaptive":
+                    label += ", adaptive"
+                ax.plot(x[good], y[good], marker=markers[q], ms=sizes[q], color=colors[q], ls=ls,
+                        mfc=face, label=label)  # fmt: skip
+                top = np.fmax(top, np.where(good, y, np.nan))
+            labelled.append((group, x, top))
+        for group, x, top in labelled:
+            picked = group["recommended"] if "recommended" in group else [False] * len(group)
+            for xi, ti, (_, row), rec in zip(x, top, group.iterrows(), picked, strict=True):
+                if not (np.isfinite(xi) and np.isfinite(ti)):
+                    continue
+                text = rung_label(row) + (" (recommended)" if rec else "")
                 ax.annotate(
                     text, (xi, ti), textcoords="offset points", xytext=(4, 6), fontsize=8,
                     fontweight="bold" if rec else "normal",
@@ -93,7 +111,7 @@ def plot_study(
         ax.set_ylabel("max error of the mean curve vs. the finest dt")
         title = "error against run time" + (f" ({case})" if case else "")
         if omitted:
-            title += f"\n(zero at every dt: {', '.join(omitted)})"
+            title += f"\n(zero at every dt: {', '.join(sorted(omitted))})"
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="best")
