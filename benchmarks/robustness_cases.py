@@ -1,7 +1,11 @@
 """Print the docs/robustness.md table: every case of tests/test_extreme.py through the CLI.
 
-Run from the repository root: PYTHONPATH=. python benchmarks/robustness_cases.py
+Run from the repository root: PYTHONPATH=. python benchmarks/robustness_cases.py [--adaptive]
+
+``--adaptive`` runs every case with the adaptive steps (compaction.adaptive = true, dt_max_s =
+2e-3 s, the smoke scene's dt_s, which the ten-fold piston speed still allows).
 """
+import sys
 import tempfile
 import time
 
@@ -20,7 +24,9 @@ cases = [(k, v) for k, v in CLEAN.items()] + [(k, v[0]) for k, v in FAIL.items()
     ("self_weight", ["compaction.self_weight=true"]),
     ("self_weight_ramp", ["compaction.self_weight=true", "compaction.gravity_ramp_s=0.05"]),
 ]
+ADAPTIVE = ["compaction.adaptive=true", "compaction.dt_max_s=2e-3"] if "--adaptive" in sys.argv else []
 for name, sets in cases:
+    sets = [*sets, *ADAPTIVE]
     out = tempfile.mkdtemp()
     args = ["simulate", "configs/smoke.toml", "--no-progress", "--out", out] + sum([["--set", s] for s in sets], [])
     t0 = time.perf_counter()
