@@ -658,10 +658,11 @@ def run_steps(
         dt_s = dt * schedule.dt_s  # a rearrangement pass keeps the sub-step's dashpot rate (Eq. 8)
         hold_ticks = HOLD_TICKS * max(1.0, dt)  # at least HOLD_TICKS of the step of fixed steps
         mat = materials
-        if adaptive:
+        if adaptive and dt > schedule.dt:
             # A virtual bar resists only the step's increment, kv (d_start - d) (section 3.3): a
-            # drag of coefficient kv dt_s. Adaptive steps keep that of steps of Schedule.dt, so
-            # that the equations are those of fixed steps of compaction.dt_s (docs/model.md).
+            # drag of coefficient kv dt_s. A step longer than Schedule.dt keeps that of steps of
+            # Schedule.dt, so that the equations are those of fixed steps of compaction.dt_s
+            # (docs/model.md); a shorter one keeps kv, as the sub-steps of a cut-back do.
             mat = Materials(materials.ks, materials.E, materials.eta,
                             materials.kv * schedule.dt / dt, materials.wall_strength)
         if state.relaxing[0] != 0:
