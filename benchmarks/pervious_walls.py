@@ -1,0 +1,104 @@
+"""Paper section 6 (Fig. 17c/d) with the wall laws: piston pressure against compaction for PC0.25
+and PC0.30 under five combinations of side, floor and piston laws (docs/validation.md).
+
+    python benchmarks/pervious_walls.py [--realizations 10] [--jobs 2] [--out results/pervious-walls]
+
+Every combination runs each mix's config as shipped with the adaptive steps (``compaction.dt_s =
+0.05``, ``adaptive = true``, ``dt_max_s = 1.0``, ``max_verification_loops = 60``), on the same seeds,
+as an ordinary ensemble in ``OUT/<mix>-<combination>/`` (re-running resumes). It prints, per mix and
+combination: realizations ok, the median run time, the mean ± standard deviation of the piston
+pressure at the measured maximum compaction (3.5 % and 6.0 %) and at 10, 12 and 16 %, and the share
+of the piston load the floor carries at 16 % (1 with smooth side walls, section 4.2), and draws
+``docs/figures/validation/pervious-walls/pressure.png``: the mean pressure curves (log scale) beside
+the measured maxima, 80 kg on the 100 mm piston (0.0999 MPa).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ensemble.config import apply_overrides, load_config
+from ensemble.runner import run_ensemble
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURE = ROOT / "docs" / "figures" / "validation" / "pervious-walls" / "pressure.png"
+STEPS = {"compaction.dt_s": 0.05, "compaction.adaptive": True, "compaction.dt_max_s": 1.0,
+         "compaction.max_verification_loops": 60}  # fmt: skip
+MU = 0.5  # steel on cement paste: the middle of the 0.2-0.7 usually quoted (docs/validation.md)
+COMBINATIONS = {
+    "smooth": {},
+    "sidemu05": {"walls.side": "friction", "walls.side_friction": MU},
+    "allmu05": {"walls.side": "friction", "walls.side_friction": MU, "walls.floor": "friction",
+                "walls.floor_friction": MU, "walls.piston": "friction", "walls.piston_friction": MU},
+    "fixed": {"walls.side": "fixed", "walls.floor": "fixed", "walls.piston": "fixed"},
+    "endsfixed": {"walls.floor": "fixed", "walls.piston": "fixed"},
+}  # fmt: skip
+LABELS = {"smooth": "smooth (roller) walls", "sidemu05": f"side walls Coulomb mu={MU}",
+          "allmu05": f"all walls Coulomb mu={MU}", "fixed": "all walls fixed",
+          "endsfixed": "floor and piston fixed, smooth sides"}  # fmt: skip
+MIXES = {"pc025": 0.035, "pc030": 0.060}  # the measured maximum compaction at 80 kg
+MEASURED_MPA = 80 * 9.81 / (np.pi * 50.0**2)  # 0.0999 MPa (docs/validation.md)
+DEGREES = (0.035, 0.060, 0.10, 0.12, 0.16)
+
+
+def run(mix: str, name: str, out: Path, realizations: int, jobs: int):
+    cfg = load_config(ROOT / "configs" / f"pervious-{mix}.toml")
+    cfg = apply_overrides(cfg, {**STEPS, **COMBINATIONS[name], "ensemble.realizations": realizations})
+    res = run_ensemble(cfg, out / f"{mix}-{name}", jobs=jobs, progress=True)
+    return pd.read_parquet(res.out_dir / "steps.parquet"), res.runs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--realizations", type=int, default=10)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "pervious-walls")
+    args = ap.parse_args()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), constrained_layout=True, sharey=True)
+    head = ["mix", "walls", "ok", "s/real.", *[f"p at {100 * d:g} %" for d in DEGREES], "floor/piston at 16 %"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for ax, (mix, measured_at) in zip(axes, MIXES.items(), strict=True):
+        for name in COMBINATIONS:
+            steps, runs = run(mix, name, args.out, args.realizations, args.jobs)
+            ok = runs[runs.status == "ok"]
+            grid = np.arange(0.0, 0.16 + 1e-9, 0.001)
+            curves, floor = [], []
+            for r in ok.realization:
+                g = steps[steps.realization == r].sort_values("compaction_degree")
+                curves.append(np.interp(grid, g.compaction_degree, g.vertical_pressure_MPa))
+                last = g.iloc[-1]
+                floor.append(last.base_reaction_N / last.top_reaction_N if last.top_reaction_N else np.nan)
+            curves = np.array(curves)
+            mean, sd = curves.mean(axis=0), curves.std(axis=0, ddof=1)
+            cells = [mix, LABELS[name], f"{len(ok)}/{len(runs)}", f"{ok.compaction_wall_s.median():.0f}"]
+            for d in DEGREES:
+                k = int(round(d / 0.001))
+                cells.append(f"{mean[k]:.2g} ± {sd[k]:.1g}")
+            cells.append(f"{np.nanmean(floor):.2f}")
+            print("| " + " | ".join(cells) + " |")
+            ax.plot(100 * grid, np.where(mean > 0, mean, np.nan), label=LABELS[name])
+        ax.plot([100 * measured_at], [MEASURED_MPA], "k*", ms=14, label="measured maximum (80 kg)")
+        ax.axhline(MEASURED_MPA, color="0.5", ls=":", lw=1)
+        ax.set_yscale("log")
+        ax.set_xlabel("compaction degree [%]")
+        ax.set_title(f"pervious-{mix}: piston pressure, mean of {args.realizations} realizations")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("vertical (piston) pressure [MPa]")
+    axes[0].legend(fontsize=8, loc="lower right")
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(FIGURE, dpi=110)
+    print(f"\nfigure: {FIGURE.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
