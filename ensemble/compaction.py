@@ -270,6 +270,32 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         """Step ``k``, and the compaction degree at its end (time ``t`` in ticks, default k)."""
         return f"step {k} (compaction degree {(k if t is None else t) * dz / h0:.4%})"
 
+    def counters() -> dict:
+        """The run's counters and step control so far (runs.parquet), a failed run's too."""
+        return {
+            "steps": int(state.step[0]),  # accepted steps (sub-steps and adaptive steps included)
+            "final_compaction_degree": float(n_steps * dz / h0),
+            "max_residual": float(state.max_residual[0]),
+            "max_core_overlap_mm": float(state.max_overlap[0]),
+            "retriangulations": int(state.retriangulations[0]),
+            "rebuilds": int(state.rebuilds[0]),
+            "triangulation_reuses": int(switches),
+            "newton_iterations": int(state.newton[0]),
+            "assemblies": int(state.assemblies[0]),
+            "factorisations": int(state.factorisations[0]),
+            "verification_resolves": int(state.verify[0]),
+            "substeps": int(state.substeps[0]),
+            "cutbacks": int(state.cutbacks[0]),
+            "rejected_steps": int(state.rejected[0]),
+            "rearrangements": int(state.rearrangements[0]),
+            "min_dt_s": float(state.min_dt[0] * dt),
+            "max_dt_s": float(state.max_dt[0] * dt),
+            "braced_bars": int(state.braced[0]),
+            "dt_s": float(dt),
+            "virtual_stiffness_used_N_per_mm": float(kv),
+            "compaction_wall_s": time.perf_counter() - t0,
+        }
+
     def failed(message: str, kind: type[SimulationError] = SimulationError,
                ended_at: float | None = None) -> SimulationError:  # fmt: skip
         """The error (``kind``) with what the realization did up to the failure
@@ -285,8 +311,10 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         snap.loc[part, "ux_mm"] = failure.u[:, 0]
         snap.loc[part, "uy_mm"] = failure.u[:, 1]
         taken = pd.concat(snapshots, ignore_index=True) if snapshots else None
+        ran = counters()
+        del ran["final_compaction_degree"]  # not reached; a jammed run gets its degree
         return kind(message, steps=steps, snapshot=snap, snapshots=taken,
-                    degree=degree if ended_at is None else ended_at)  # fmt: skip
+                    degree=degree if ended_at is None else ended_at, summary=ran)  # fmt: skip
 
     bar = None
     if progress:
@@ -356,29 +384,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     if outside:
         raise failed(outside)
     steps = _steps_frame(cfg, packing, rec, dt, h0, width)
-    summary = {
-        "steps": int(state.step[0]),  # accepted steps (sub-steps and adaptive steps included)
-        "final_compaction_degree": float(n_steps * dz / h0),
-        "max_residual": float(state.max_residual[0]),
-        "max_core_overlap_mm": float(state.max_overlap[0]),
-        "retriangulations": int(state.retriangulations[0]),
-        "rebuilds": int(state.rebuilds[0]),
-        "triangulation_reuses": int(switches),
-        "newton_iterations": int(state.newton[0]),
-        "assemblies": int(state.assemblies[0]),
-        "factorisations": int(state.factorisations[0]),
-        "verification_resolves": int(state.verify[0]),
-        "substeps": int(state.substeps[0]),
-        "cutbacks": int(state.cutbacks[0]),
-        "rejected_steps": int(state.rejected[0]),
-        "rearrangements": int(state.rearrangements[0]),
-        "min_dt_s": float(state.min_dt[0] * dt),
-        "max_dt_s": float(state.max_dt[0] * dt),
-        "braced_bars": int(state.braced[0]),
-        "dt_s": float(dt),
-        "virtual_stiffness_used_N_per_mm": float(kv),
-        "compaction_wall_s": time.perf_counter() - t0,
-    }
+    summary = counters()
     snaps = pd.concat(snapshots, ignore_index=True) if snapshots else None
     return CompactionResult(steps=steps, snapshots=snaps, summary=summary)
 

@@ -13,16 +13,20 @@ class SimulationError(RuntimeError):
     Stage 2 hands over what it did up to the failure: ``steps`` (the rows of ``steps.parquet``
     recorded so far), ``snapshot`` (the particles and bars of the failing step, with the increments
     the step tried in ``ux_mm``, ``uy_mm``) and ``degree`` (the compaction degree the step was to
-    reach); each is None where the failure came before stage 2.
+    reach); ``summary`` the run's counters up to the failure (steps taken, cut-backs, refused
+    steps, Newton iterations, ...: the columns of ``runs.parquet``); each is None where the failure
+    came before stage 2.
     """
 
     def __init__(self, message: str, *, steps: Any = None, snapshot: Any = None,
-                 snapshots: Any = None, degree: float | None = None):  # fmt: skip
+                 snapshots: Any = None, degree: float | None = None,
+                 summary: dict | None = None):  # fmt: skip
         super().__init__(message)
         self.steps = steps
         self.snapshot = snapshot
         self.snapshots = snapshots  # the snapshots asked for and taken before the failure
         self.degree = degree
+        self.summary = summary
 
 
 class Jammed(SimulationError):

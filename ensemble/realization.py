@@ -104,7 +104,10 @@ def simulate_realization(
         run["status"] = "jammed" if jammed else "failed"
         run["error"] = f"{type(exc).__name__}: {exc}"
         if isinstance(exc, SimulationError):
-            # what stage 2 did up to the failure: its steps, and the lattice of the failing step
+            # what stage 2 did up to the failure: its counters, its steps, and the lattice of the
+            # failing step
+            if exc.summary:
+                run.update(exc.summary)
             if exc.steps is not None:
                 steps = exc.steps
             failure = exc.snapshot

@@ -143,6 +143,11 @@ def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
     # the steps recorded before the failing one (none after it)
     if steps is not None:
         assert steps.compaction_degree.max() < r.failure_degree
+    # the counters of what it did up to there, as for a finished run (one Newton iteration a
+    # step, no cut-back with min_substep_ratio = 1); the final degree is not one it reached
+    assert r.cutbacks == 0 and r.rejected_steps == 0
+    assert r.newton_iterations >= r.steps and r.compaction_wall_s > 0
+    assert pd.isna(r.final_compaction_degree)
     # ensemble plot draws it: the lattice with the tried increments as arrows
     from ensemble.plots import load_tables
     from ensemble.plots.failure import failure_figure
