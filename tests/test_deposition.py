@@ -63,6 +63,7 @@ angles = st.lists(st.floats(-math.pi, math.pi), min_size=1, max_size=6)
 @example(th=[0.5, 0.5 + math.pi])  # opposite normals
 @example(th=[1.0, 1.0, 2.0])  # a repeated normal
 @example(th=[math.pi, 1e-13])  # two side contacts, balanced only by 1e13 x the weight
+@example(th=[1e-06, -math.pi])  # the same near the kernel's threshold: it balances them
 def test_statics_matches_dense_nnls(th):
     normals = np.column_stack([np.cos(th), np.sin(th)])
     f, stable = dep.statics_reactions(normals)
@@ -71,8 +72,11 @@ def test_statics_matches_dense_nnls(th):
     if res_ref <= 1e-7 and f_ref.max() > 1e6:
         # balanced only by reactions a million times the weight (contacts within ~1e-6 rad of
         # horizontal, e.g. th = [pi, 1e-13], found by hypothesis): the tolerances of the kernel's
-        # Lawson-Hanson solve call that no support: a disk wedged between two side contacts is not at rest
-        assert not stable
+        # Lawson-Hanson solve may call that no support (a disk wedged between two side contacts
+        # is not at rest), or, near 1e-6 rad (th = [1e-6, -pi], found by hypothesis), balance it;
+        # when it calls it stable its reactions must balance the weight (1e-7, _STATICS_TOL)
+        if stable:
+            assert np.linalg.norm(normals.T @ f - [0.0, 1.0]) <= 1e-7
         return
     res = np.linalg.norm(normals.T @ f - [0.0, 1.0])
     # NNLS optimum is unique in the residual (not in f): both solvers reach it to rounding
