@@ -100,3 +100,13 @@ def test_adaptive_smoke_runs_clean_on_the_record_grid(tmp_path):
     np.testing.assert_array_equal(steps.time_s, fixed.time_s)
     assert (steps.residual <= 1e-4).all()  # compaction.tolerance of the smoke scene
     assert np.isfinite(steps.vertical_pressure_MPa).all()
+
+
+def test_check_tells_the_adaptive_step_range():
+    """``ensemble check`` names the adaptive range and the fewest steps it can take (the piston
+    travel over v dt_max_s: 6 mm / (30 mm/s x 2e-2 s) = 10 in the smoke scene)."""
+    res = CliRunner().invoke(main, ["check", str(SMOKE), "--set", "compaction.adaptive=true",
+                                    "--set", "compaction.dt_max_s=2e-2"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "adaptive steps from dt 0.002 s up to 0.02 s (tolerance 0.001)" in res.output
+    assert "at least 10 steps (100 at dt)" in res.output  # 6 mm / (30 mm/s x 2e-3 s) at dt_s

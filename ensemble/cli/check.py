@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
@@ -25,7 +26,14 @@ def command(config: Path, overrides: tuple[str, ...]) -> None:
     )
     c = cfg.compaction
     steps = int(round(c.displacement_mm / (c.velocity_mm_s * c.dt_s)))
+    fewest = int(math.ceil(c.displacement_mm / (c.velocity_mm_s * c.dt_max_s)))
+    timing = (
+        f"adaptive steps from dt {c.dt_s:g} s up to {c.dt_max_s:g} s (tolerance {c.step_tolerance:g}) "
+        f"-> at least {fewest} steps ({steps} at dt)"
+        if c.adaptive
+        else f"dt {c.dt_s:g} s -> {steps} steps"
+    )
     click.echo(
-        f"  piston {c.displacement_mm:g} mm at {c.velocity_mm_s:g} mm/s, dt {c.dt_s:g} s -> {steps} steps; "
+        f"  piston {c.displacement_mm:g} mm at {c.velocity_mm_s:g} mm/s, {timing}; "
         f"{len(cases)} case(s) x {cfg.ensemble.realizations} realization(s)"
     )
