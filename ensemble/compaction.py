@@ -274,7 +274,6 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         """The run's counters and step control so far (runs.parquet), a failed run's too."""
         return {
             "steps": int(state.step[0]),  # accepted steps (sub-steps and adaptive steps included)
-            "final_compaction_degree": float(n_steps * dz / h0),
             "max_residual": float(state.max_residual[0]),
             "max_core_overlap_mm": float(state.max_overlap[0]),
             "retriangulations": int(state.retriangulations[0]),
@@ -311,10 +310,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         snap.loc[part, "ux_mm"] = failure.u[:, 0]
         snap.loc[part, "uy_mm"] = failure.u[:, 1]
         taken = pd.concat(snapshots, ignore_index=True) if snapshots else None
-        ran = counters()
-        del ran["final_compaction_degree"]  # not reached; a jammed run gets its degree
         return kind(message, steps=steps, snapshot=snap, snapshots=taken,
-                    degree=degree if ended_at is None else ended_at, summary=ran)  # fmt: skip
+                    degree=degree if ended_at is None else ended_at, summary=counters())  # fmt: skip
 
     bar = None
     if progress:
@@ -384,7 +381,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     if outside:
         raise failed(outside)
     steps = _steps_frame(cfg, packing, rec, dt, h0, width)
-    summary = counters()
+    summary = {**counters(), "final_compaction_degree": float(n_steps * dz / h0)}
     snaps = pd.concat(snapshots, ignore_index=True) if snapshots else None
     return CompactionResult(steps=steps, snapshots=snaps, summary=summary)
 

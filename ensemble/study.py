@@ -434,8 +434,6 @@ def recommend(
     """The cheapest dt and n within tolerance, per case (module docstring); ``None`` if none."""
     out = []
     for case, group in study.groupby("case", sort=False):
-        if "mode" not in group:
-            group = group.assign(mode="fixed", step_tolerance=math.nan)
         ref_dt = float(group.loc[group["reference"], "dt_s"].iloc[0])
         ens = ensemble_table[ensemble_table["case"] == case]
         ens_dt = float(ens["dt_s"].iloc[0]) if len(ens) else ref_dt
@@ -481,18 +479,16 @@ def recommend(
                 f"within {prel} of its peak); refine the ladder below the reference to check it"
             )
         elif pick["mode"] == "fixed":
-            row = pick
             lines.append(
-                f"{label}dt = {dt:g} s ({row['steps']} steps, {row['wall_per_realization_s']:.3g} s "
+                f"{label}dt = {dt:g} s ({pick['steps']} steps, {pick['wall_per_realization_s']:.3g} s "
                 f"a realization) is the coarsest whose mean curves stay within {share} (shares, "
                 f"k0) and {prel} (vertical pressure, of its peak) of the reference dt = {ref_dt:g} s"
             )
         else:
-            row = pick
             lines.append(
-                f"{label}adaptive steps at compaction.step_tolerance = {row['step_tolerance']:g} "
-                f"(from dt = {dt:g} s; {row['steps_mean']:.0f} steps, "
-                f"{row['wall_per_realization_s']:.3g} s a realization) are the cheapest whose mean "
+                f"{label}adaptive steps at compaction.step_tolerance = {pick['step_tolerance']:g} "
+                f"(from dt = {dt:g} s; {pick['steps_mean']:.0f} steps, "
+                f"{pick['wall_per_realization_s']:.3g} s a realization) are the cheapest whose mean "
                 f"curves stay within {share} (shares, k0) and {prel} (vertical pressure, of its "
                 f"peak) of the reference dt = {ref_dt:g} s"
             )
@@ -610,9 +606,8 @@ def run_study(
     if ens_dt not in dts:
         raise ConfigError("ensemble_dt_s", ensemble_dt_s, f"not one of the ladder's dts {dts}")
 
-    rung_keys: list[float | tuple] = list(dts)
-    for tol in sorted({float(t) for t in tolerances}, reverse=True):
-        rung_keys.append(("adaptive", dts[-1], tol))
+    tolerances = sorted({float(t) for t in tolerances}, reverse=True)
+    rung_keys: list[float | tuple] = [*dts, *(("adaptive", dts[-1], tol) for tol in tolerances)]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if warm_up:
@@ -654,7 +649,7 @@ def run_study(
     meta = {
         "study": {
             "dts": dts,
-            "tolerances": sorted({float(t) for t in tolerances}, reverse=True),
+            "tolerances": tolerances,
             "sizes": sizes,
             "ensemble_dt_s": ens_dt,
             "tolerance": dataclasses.asdict(tolerance),

@@ -103,6 +103,6 @@ STUDY_ZERO = 1e-12
 def rung_label(row) -> str:
     """``dt=0.002`` or ``tol=0.001`` (adaptive): a study rung (a row of study.parquet), for tables
     and plots."""
-    if row.get("mode", "fixed") == "adaptive":
+    if row["mode"] == "adaptive":
         return f"tol={row['step_tolerance']:g}"
     return f"dt={row['dt_s']:g}"

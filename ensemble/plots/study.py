@@ -54,8 +54,6 @@ def plot_study(
     for row_axes, case in zip(axes, cases, strict=True):
         ax, bx = row_axes
         rows = study[(study["case"] == case) & ~study["reference"]]
-        if "mode" not in rows:
-            rows = rows.assign(mode="fixed", step_tolerance=np.nan)
         ref = study[(study["case"] == case) & study["reference"]]
         columns = {q: f"{q}_err_max" for q in SHARE_QUANTITIES}
         columns[PRESSURE_QUANTITY] = "vertical_pressure_rel_err_max"
