@@ -249,6 +249,15 @@ def _woodbury(abf, hb, first, rows, wbuf, x):
             x[j] -= wz[k * ndof + j] * wr[k]
 
 
+@njit(cache=True, inline="always")
+def _step_factor(err):
+    """The next step over this one for an error estimate ``err`` over the tolerance (II.4 of
+    Hairer, Norsett and Wanner): SAFETY (1 / err)^(1/2), within [FAC_MIN, FAC_MAX]."""
+    if err <= 0.0:
+        return FAC_MAX
+    return max(FAC_MIN, min(FAC_MAX, SAFETY / np.sqrt(err)))
+
+
 @njit(cache=True)
 def _step_error(u, sup, hist, wts, kind, rp):
     """The largest difference between the solved and the predicted free increment of a particle,
@@ -876,7 +885,7 @@ def run_steps(
                 state.successes[0] = 0
                 state.cutbacks[0] += 1
             if reject:
-                state.dt[0] = max(dt * max(FAC_MIN, SAFETY / np.sqrt(err)), dt_floor)
+                state.dt[0] = max(dt * _step_factor(err), dt_floor)
                 state.err_rej[0] = err
                 state.dt_rej[0] = dt
                 state.rejected[0] += 1
@@ -926,8 +935,7 @@ def run_steps(
                     fac = 1.0  # a jump's step, or the step after it: the same step again
                     state.jumped[0] = 1 - state.jumped[0]
                 elif predictor.count[0] >= PRED_NEEDS[1]:
-                    fac = min(FAC_MAX, SAFETY / np.sqrt(err)) if err > 0.0 else FAC_MAX
-                    fac = max(FAC_MIN, fac)
+                    fac = _step_factor(err)
                 else:
                     fac = 1.0  # no estimate yet
                 new_dt = dt * fac
