@@ -22,7 +22,7 @@ from ensemble.lattice import Triangulation, triangulate
 from ensemble.particles import Packing
 from ensemble.snapshots import snapshot_schedule
 from ensemble.tables import BAR_TYPES
-from ensemble.units import G_MM_S2, KG_M3_TO_T_MM3
+from ensemble.units import G_M_S2, G_MM_S2, KG_M3_TO_T_MM3
 from kernels import records as R
 from kernels import stepper as S
 from kernels.contact import envelope_table
@@ -51,6 +51,14 @@ PRED_MEMORY = 25
 # the stiffest contact the scene can form: their share of any force is then below 1e-11, seven
 # orders under the Newton tolerance, and a row of a few such contacts keeps a pivot ~100 x the test.
 KV_RTOL = 1e-11
+
+# Load control (docs/model.md): rows of the record buffer per call (a full buffer returns to Python,
+# which keeps the rows and empties it), and the core overlap, as a share of the smallest core
+# radius, past which a load is more than the cores bear (Eq. 9-10 is a small-overlap law)
+LOAD_RECORD_ROWS = 4096
+OVERLOAD_SHARE = 0.25
+# the names of kernels.stepper's EVENT_* codes (steps.parquet, column event)
+LOAD_EVENTS = ("", "seated", "ramped", "held")
 
 DIM = 2  # stage 2 is planar (kernels.lattice); the kernels take positions as (n, DIM)
 
@@ -90,6 +98,20 @@ def step_schedule(cfg: Config) -> tuple[int, float, float]:
     n = max(1, int(round(c.displacement_mm / (c.velocity_mm_s * c.dt_s))))
     dz = c.displacement_mm / n
     return n, dz, dz / c.velocity_mm_s
+
+
+def load_levels_N(cfg: Config) -> np.ndarray:
+    """The force on the model's piston after each weight [N] (docs/model.md, Load control).
+
+    ``loading.loads_kg`` times g = 9.81 m/s^2, or ``loading.loads_N``. With
+    ``loading.piston_diameter_mm`` the loads are the test's, on a circular piston of that diameter:
+    the model's piston (the box width times the depth) takes the same pressure.
+    """
+    lo = cfg.loading
+    f = np.asarray(lo.loads_kg, np.float64) * G_M_S2 if lo.loads_kg else np.asarray(lo.loads_N, np.float64)
+    if lo.piston_diameter_mm is not None:
+        f = f * (cfg.scene.width_mm * cfg.scene.depth_mm) / (math.pi * lo.piston_diameter_mm**2 / 4.0)
+    return f
 
 
 def particle_weights_N(cfg: Config, rc: np.ndarray, rp: np.ndarray) -> np.ndarray:
@@ -200,8 +222,19 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     n = len(pos)
     if n == 0:
         raise SimulationError("the packing holds no particle")
-    check_step_size(cfg, rp)
-    n_steps, dz, dt = step_schedule(cfg)
+    load_mode = cfg.loading.mode == "load"
+    if load_mode:
+        # the piston is a plate under the force schedule (docs/model.md, Load control): no piston
+        # step, a tick is compaction.dt_s, and the run ends with the last hold
+        levels = load_levels_N(cfg)
+        dt = float(c.dt_s)
+        dz = 0.0
+        ramp_t = float(cfg.loading.ramp_s / dt)
+        hold_t = float(cfg.loading.hold_s / dt)
+        n_steps = int(math.ceil(len(levels) * (ramp_t + hold_t))) + 1  # the longest the holds may last
+    else:
+        check_step_size(cfg, rp)
+        n_steps, dz, dt = step_schedule(cfg)
     kv = virtual_stiffness_used(cfg, rc, rp, dz, dt)
     scale = float(np.mean(rp))
     bare = bool(np.all(rp <= rc))  # rigid cores with no binder: they may jam (Jammed)
@@ -212,10 +245,14 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     # Time runs in ticks of the step dt (kernels.records): the piston moves dz a tick, and a
     # compaction degree D is reached at D h0 / dz ticks, rounded to a whole step.
     # record schedule: every record_every of compaction degree, plus the first and last step
-    degs = np.arange(0.0, c.displacement_mm / h0 + cfg.output.record_every, cfg.output.record_every)
-    rec_steps = np.unique(np.clip(np.round(degs * h0 / dz).astype(np.int64), 1, n_steps))
-    rec_steps = np.unique(np.concatenate([rec_steps, [1, n_steps]])).astype(np.int64)
-    snap_ticks = {float(k): v for k, v in snapshot_schedule(cfg.output, h0, dz, n_steps).items()}
+    if load_mode:  # records at the loop's events and log-spaced in time (kernels.stepper.run_steps)
+        rec_steps = np.zeros(0, np.int64)
+        snap_ticks = {0.0: [0.0]} if 0.0 in cfg.output.snapshots_at else {}
+    else:
+        degs = np.arange(0.0, c.displacement_mm / h0 + cfg.output.record_every, cfg.output.record_every)
+        rec_steps = np.unique(np.clip(np.round(degs * h0 / dz).astype(np.int64), 1, n_steps))
+        rec_steps = np.unique(np.concatenate([rec_steps, [1, n_steps]])).astype(np.int64)
+        snap_ticks = {float(k): v for k, v in snapshot_schedule(cfg.output, h0, dz, n_steps).items()}
     stop_t = np.array(sorted(k for k in snap_ticks if k >= 1), dtype=np.float64)
 
     # the binder envelope peak depends on the two total radii only: once per pair of radius classes
@@ -251,10 +288,24 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         step_tol=float(c.step_tolerance) if c.adaptive else 0.0,
         dt_max=float(c.dt_max_s / dt) if c.adaptive else 1.0,
     )
-    rec = np.zeros((len(rec_steps), S.record_columns(n_walls)))
+    rec = np.zeros((LOAD_RECORD_ROWS if load_mode else len(rec_steps), S.record_columns(n_walls)))
+    rows: list[np.ndarray] = []  # load control: the record rows of the calls so far
     state = R.new_state(n)
     state.dt[0] = schedule.dt
     failure = R.new_failure(n, DIM)
+    if load_mode:
+        rc_min = float(np.min(rc))
+        loading = R.new_loading(
+            S.N_PRED_HISTORY, wall=R.PISTON, levels=levels, ramp=ramp_t, hold=hold_t,
+            settle=float(cfg.loading.settle_rate_mm_s * dt),
+            overlap_limit=OVERLOAD_SHARE * rc_min if rc_min > 0.0 else np.inf,
+            record_dz=float(cfg.output.record_every * h0),
+            offset_limit=-(h0 - float(c.displacement_mm)),
+        )  # fmt: skip
+        loading.phase[0] = 0 if ramp_t > 0.0 else 1
+    else:
+        loading = R.new_loading(S.N_PRED_HISTORY)
+    held: list[dict] = []  # load control: the state at the end of each hold
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []
     tri = triangulate(pos[:, 0], pos[:, 1])
@@ -266,9 +317,28 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         for s in snap_ticks[0.0]:
             snapshots.append(_initial_snapshot(cfg, pos, rc, rp, tri, s))
 
+    def degree_now() -> float:
+        """The compaction degree of the piston's position at the last completed step (Eq. 14)."""
+        if load_mode:
+            return (h0 + float(walls.offset[R.PISTON])) / h0  # the plane -y = offset: h = -offset
+        return float(state.t[0]) * dz / h0
+
     def where(k: int, t: float | None = None) -> str:
         """Step ``k``, and the compaction degree at its end (time ``t`` in ticks, default k)."""
+        if load_mode:
+            lvl = min(int(loading.level[0]), len(levels) - 1)
+            return (
+                f"step {k} (time {(state.t[0] if t is None else t) * dt:.6g} s, load "
+                f"{lvl + 1} of {len(levels)} ({levels[lvl]:.4g} N), compaction degree "
+                f"{degree_now():.4%})"
+            )
         return f"step {k} (compaction degree {(k if t is None else t) * dz / h0:.4%})"
+
+    def recorded() -> np.ndarray:
+        """The record rows so far."""
+        if load_mode:
+            return np.concatenate([*rows, rec[: int(loading.rows[0])]])
+        return rec[: int(np.searchsorted(schedule.record_t, state.t[0], side="right"))]
 
     def counters() -> dict:
         """The run's counters and step control so far (runs.parquet), a failed run's too."""
@@ -300,9 +370,11 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         """The error (``kind``) with what the realization did up to the failure
         (docs/robustness.md): the steps recorded so far and the particles and bars of the failing
         step; its ``degree`` is ``ended_at``, else the one the failing step was to reach."""
-        done = int(np.searchsorted(schedule.record_t, state.t[0], side="right"))
-        steps = _steps_frame(cfg, packing, rec[:done], dt, h0, width)
-        degree = float(failure.t[0]) * dz / h0 if np.isfinite(failure.t[0]) else float(state.t[0]) * dz / h0
+        steps = _steps_frame(cfg, packing, recorded(), dt, h0, width)
+        if load_mode:
+            degree = degree_now()
+        else:
+            degree = float(failure.t[0]) * dz / h0 if np.isfinite(failure.t[0]) else float(state.t[0]) * dz / h0
         snap = _snapshot(pos, rc, rp, lat.bars, int(failure.nbars[0]), degree, degree)
         snap["ux_mm"] = np.nan
         snap["uy_mm"] = np.nan
@@ -317,15 +389,31 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_steps, unit="step", desc=cfg.scene.name, leave=False, mininterval=0.5)
+        if load_mode:
+            bar = tqdm(total=len(levels), unit="load", desc=cfg.scene.name, leave=False, mininterval=0.5)
+        else:
+            bar = tqdm(total=n_steps, unit="step", desc=cfg.scene.name, leave=False, mininterval=0.5)
     try:
         while True:
             code = S.run_steps(
                 pos, particles, lat.lattice, walls, contacts, materials, numerics, schedule,
-                state, lat.predictor, lat.bars, lat.work, failure, rec,
+                state, lat.predictor, lat.bars, lat.work, failure, rec, loading,
             )  # fmt: skip
             step = int(state.step[0])
-            if bar is not None:  # in whole steps of dt_s reached (sub-steps and passes are not steps)
+            if load_mode:
+                rows.append(rec[: int(loading.rows[0])].copy())
+                loading.rows[0] = 0
+                if loading.held[0]:  # a hold ended: its state is a point of Fig. 17c/d
+                    k = int(loading.level[0]) - 1
+                    held.append({"load_N": float(levels[k]), "time_s": float(state.t[0] * dt),
+                                 "compaction_degree": degree_now(),
+                                 "piston_force_N": float(rows[-1][-1, S.R_WALLS + R.PISTON])})  # fmt: skip
+                    if cfg.output.snapshots_at or cfg.output.snapshot_every > 0.0:
+                        snapshots.append(_snapshot(pos, rc, rp, lat.bars, int(state.nbars[0]),
+                                                   float(k + 1), degree_now()))  # fmt: skip
+                    if bar is not None:
+                        bar.update(1)
+            elif bar is not None:  # in whole steps of dt_s reached (sub-steps and passes are not steps)
                 bar.update(int(state.t[0] + 1e-9) - bar.n)
             if not np.all(np.isfinite(pos)):
                 raise failed(f"non-finite particle position after {where(step, state.t[0])}")
@@ -365,6 +453,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 continue
             if code == S.DONE:
                 break
+            if code == S.OVERLOADED:
+                raise failed(_overload_message(cfg, failure, state, walls, levels, loading, where))
             if bare and _core_chain_spans(failure, lat.bars, contacts, rc):
                 cause = _failure_message(code, failure, cfg, pos, rp, where, lat.bars, state, advice=False)
                 raise failed(
@@ -377,11 +467,19 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         if bar is not None:
             bar.close()
 
-    outside = _outside(pos, rp, width, h0 - n_steps * dz, scale)
+    h_end = -float(walls.offset[R.PISTON]) if load_mode else h0 - n_steps * dz
+    outside = _outside(pos, rp, width, h_end, scale)
     if outside:
         raise failed(outside)
-    steps = _steps_frame(cfg, packing, rec, dt, h0, width)
-    summary = {**counters(), "final_compaction_degree": float(n_steps * dz / h0)}
+    steps = _steps_frame(cfg, packing, recorded(), dt, h0, width)
+    summary = {**counters(), "final_compaction_degree": float((h0 - h_end) / h0)}
+    if load_mode:  # the state at the end of each hold (runs.parquet; ensemble.reducer.reduce_holds)
+        summary["held_load_N"] = [h["load_N"] for h in held]
+        summary["held_time_s"] = [h["time_s"] for h in held]
+        summary["held_compaction_degree"] = [h["compaction_degree"] for h in held]
+        summary["held_piston_force_N"] = [h["piston_force_N"] for h in held]
+        area = width * float(cfg.scene.depth_mm)  # the piston face: a 2D force over the depth
+        summary["held_vertical_pressure_MPa"] = [h["piston_force_N"] / area for h in held]
     snaps = pd.concat(snapshots, ignore_index=True) if snapshots else None
     return CompactionResult(steps=steps, snapshots=snaps, summary=summary)
 
@@ -485,6 +583,26 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
     return f"{text}; {hint}" if advice else text
 
 
+def _overload_message(cfg: Config, failure: R.Failure, state: R.State, walls: R.Walls, levels,
+                      loading: R.Loading, where) -> str:  # fmt: skip
+    """Why a load-controlled run stopped with OVERLOADED: a core overlap or a piston travel past
+    what the packing can carry."""
+    lvl = min(int(loading.level[0]), len(levels) - 1)
+    at = where(int(failure.step[0]), float(failure.t[0]))
+    if float(walls.offset[R.PISTON]) > loading.offset_limit:
+        return (
+            f"the load of {levels[lvl]:.4g} N drove the piston past compaction.displacement_mm = "
+            f"{cfg.compaction.displacement_mm:g} mm at {at}: more than the packing can carry "
+            f"within that travel; raise compaction.displacement_mm or lower loading.loads_N / loads_kg"
+        )
+    return (
+        f"the load of {levels[lvl]:.4g} N is more than the cores can bear: a core overlap reached "
+        f"{float(state.max_overlap[0]):.4g} mm at {at}, past {OVERLOAD_SHARE:g} x the smallest core "
+        f"radius ({loading.overlap_limit:.4g} mm), where the core contact law (Eq. 9-10) no longer "
+        f"holds; lower loading.loads_N / loads_kg"
+    )
+
+
 def _core_chain_spans(failure: R.Failure, bars: R.Bars, contacts: R.Contacts, rc) -> bool:
     """Do the core contacts of the failing step join a particle on the piston to one on the floor?
 
@@ -553,7 +671,7 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
     with np.errstate(divide="ignore", invalid="ignore"):
         k0 = np.where(pv > 0, ph / np.where(pv > 0, pv, 1.0), 0.0)
     frac_none = np.where(nb > 0, n_none / safe, 1.0)
-    return pd.DataFrame(
+    frame = pd.DataFrame(
         {
             "step": step,
             "time_s": rec[:, S.R_T] * dt,  # ticks of dt
@@ -587,6 +705,14 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
             "n_tension": rec[:, S.R_TENSION].astype(np.int64),
         }
     )
+    if cfg.loading.mode == "load":  # the creep test's columns (Fig. 17a/b)
+        events = np.array(LOAD_EVENTS, dtype=object)
+        frame["piston_displacement_mm"] = h0 - h
+        frame["piston_force_N"] = top
+        frame["applied_force_N"] = rec[:, S.R_APPLIED]
+        frame["load_level"] = rec[:, S.R_LEVEL].astype(np.int64) + 1
+        frame["event"] = events[rec[:, S.R_EVENT].astype(np.int64)]
+    return frame
 
 
 def _particle_rows(pos, rc, rp, snapshot, degree) -> pd.DataFrame:

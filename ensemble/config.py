@@ -167,6 +167,29 @@ class WallsConfig:
     piston_friction: float = 0.0
 
 
+# how the piston is driven (docs/model.md, Load control)
+LOADING_MODES = ("displacement", "load")
+
+
+@dataclass(frozen=True)
+class LoadingConfig:
+    """``displacement``: the piston moves at ``compaction.velocity_mm_s`` (the paper's runs).
+    ``load``: the dead-weight test of section 6: the piston is a plate under a schedule of forces,
+    each weight applied over ``ramp_s`` and held until the plate moves slower than
+    ``settle_rate_mm_s`` or for ``hold_s``; ``compaction.displacement_mm`` is then the largest
+    travel allowed."""
+
+    mode: str = "displacement"
+    loads_N: tuple[float, ...] = ()  # the total force after each weight is placed
+    loads_kg: tuple[float, ...] = ()  # or the total mass, with g = 9.81 m/s^2
+    ramp_s: float = 1.0
+    hold_s: float = 600.0
+    settle_rate_mm_s: float = 1e-4
+    # the test's (circular) piston on which the loads act: its pressure is put on the model's
+    # piston (width x depth). None: the loads act on the model's piston as they are
+    piston_diameter_mm: float | None = None
+
+
 @dataclass(frozen=True)
 class EnsembleConfig:
     realizations: int = 50
@@ -191,6 +214,7 @@ class Config:
     packing: PackingConfig = field(default_factory=PackingConfig)
     compaction: CompactionConfig = field(default_factory=CompactionConfig)
     walls: WallsConfig = field(default_factory=WallsConfig)
+    loading: LoadingConfig = field(default_factory=LoadingConfig)
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     sweep: dict[str, list] = field(default_factory=dict)
@@ -246,6 +270,9 @@ _NON_NEGATIVE = {
     "walls.side_friction",
     "walls.floor_friction",
     "walls.piston_friction",
+    "loading.ramp_s",
+    "loading.hold_s",
+    "loading.settle_rate_mm_s",
 }
 
 # Keys added after results were written, left out of the resolved config while at their default:
@@ -270,6 +297,13 @@ _OMITTED_AT_DEFAULT = {
     ("walls", "side_friction"): 0.0,
     ("walls", "floor_friction"): 0.0,
     ("walls", "piston_friction"): 0.0,
+    # displacement control is the loading of every run before load control
+    ("loading", "mode"): "displacement",
+    ("loading", "loads_N"): (),
+    ("loading", "loads_kg"): (),
+    ("loading", "ramp_s"): 1.0,
+    ("loading", "hold_s"): 600.0,
+    ("loading", "settle_rate_mm_s"): 1e-4,
 }
 
 
@@ -422,7 +456,8 @@ def validate(cfg: Config) -> Config:
     rmin = min(g.diameters_mm) / 2.0 * (1.0 if b.fully_deformable else 1.0 + b.ratio)
     n_steps = max(1, int(round(c.displacement_mm / (c.velocity_mm_s * c.dt_s))))
     dz = c.displacement_mm / n_steps
-    if dz > MAX_STEP_RADIUS * rmin:
+    driven = cfg.loading.mode != "load"  # load control: no piston step (the plate is solved for)
+    if driven and dz > MAX_STEP_RADIUS * rmin:
         raise ConfigError(
             "compaction.dt_s",
             c.dt_s,
@@ -447,7 +482,7 @@ def validate(cfg: Config) -> Config:
                 "compaction.dt_max_s", c.dt_max_s,
                 f"must be at least compaction.dt_s ({c.dt_s:g}), the first step of the adaptive control",
             )  # fmt: skip
-        if c.velocity_mm_s * c.dt_max_s > MAX_STEP_RADIUS * rmin:
+        if driven and c.velocity_mm_s * c.dt_max_s > MAX_STEP_RADIUS * rmin:
             raise ConfigError(
                 "compaction.dt_max_s", c.dt_max_s,
                 f"the largest piston step v dt_max = {c.velocity_mm_s * c.dt_max_s:.4g} mm exceeds "
@@ -476,6 +511,7 @@ def validate(cfg: Config) -> Config:
         law = getattr(w, surface)
         if law not in WALL_LAW_NAMES:
             raise ConfigError(f"walls.{surface}", law, f"must be one of {', '.join(map(repr, WALL_LAW_NAMES))}")
+    _validate_loading(cfg)
     o = cfg.output
     for i, x in enumerate(o.snapshots_at):
         if not 0.0 <= x <= 1.0:
@@ -483,6 +519,42 @@ def validate(cfg: Config) -> Config:
     if not o.record_every < 1.0:
         raise ConfigError("output.record_every", o.record_every, "must be a compaction-degree increment below 1")
     return cfg
+
+
+def _validate_loading(cfg: Config) -> None:
+    """The ``[loading]`` keys: a mode, one list of non-negative loads, a piston that fits the box."""
+    lo = cfg.loading
+    if lo.mode not in LOADING_MODES:
+        raise ConfigError("loading.mode", lo.mode, f"must be one of {', '.join(map(repr, LOADING_MODES))}")
+    if lo.loads_N and lo.loads_kg:
+        raise ConfigError("loading.loads_kg", list(lo.loads_kg), "give loads_N or loads_kg, not both")
+    key = "loading.loads_kg" if lo.loads_kg else "loading.loads_N"
+    loads = lo.loads_kg or lo.loads_N
+    for i, f in enumerate(loads):
+        if f < 0.0:
+            raise ConfigError(
+                f"{key}[{i}]", f,
+                "must not be negative: the piston is a plate resting on the sample, it cannot pull "
+                "(a smaller load than the one before unloads)",
+            )  # fmt: skip
+    d = lo.piston_diameter_mm
+    if d is not None:
+        width = cfg.scene.width_mm
+        if not d > 0.0:
+            raise ConfigError("loading.piston_diameter_mm", d, "must be positive")
+        if d > width * (1.0 + 1e-9):
+            raise ConfigError(
+                "loading.piston_diameter_mm", d,
+                f"is wider than the box (scene.width_mm = {width:g}): the piston must fit in the mould",
+            )  # fmt: skip
+        if d < width * (1.0 - 1e-9):
+            raise ConfigError(
+                "loading.piston_diameter_mm", d,
+                f"must equal scene.width_mm = {width:g}: the model's plate spans the box (the 2D "
+                "section of a mould of that diameter); a narrower piston is not modelled",
+            )  # fmt: skip
+    if lo.mode == "load" and not loads:
+        raise ConfigError("loading.loads_N", [], 'must list the loads when loading.mode = "load" (or give loads_kg)')
 
 
 # ---------------------------------------------------------------------------------------------

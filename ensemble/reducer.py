@@ -34,7 +34,7 @@ from scipy.special import stdtrit
 
 from ensemble.tables import SUMMARY_QUANTITIES
 
-__all__ = ["summary_grid", "summary_columns", "reduce_steps"]
+__all__ = ["summary_grid", "summary_columns", "reduce_steps", "reduce_holds", "HOLD_QUANTITIES"]
 
 # A grid point within this relative distance of the final degree still belongs to the grid: the
 # record grid is k * record_every and the final degree is reached to within float rounding.
@@ -158,8 +158,18 @@ def _final_degrees(dataset: ds.Dataset, case: str) -> dict[int, float]:
 
 
 def _curve_on_grid(rows: pa.Table, grid: np.ndarray, quantities: list[str]) -> np.ndarray:
+    """One realization's quantities at the grid's compaction degrees, interpolated linearly.
+
+    Under displacement control the degree grows from record to record. Under load control it may
+    not (an unloading, a rebound): the curve is then the loading path's first passage through each
+    degree, the records at which the degree reaches a new maximum.
+    """
     order = np.argsort(rows.column("step").to_numpy(zero_copy_only=False), kind="stable")
     x = rows.column("compaction_degree").to_numpy(zero_copy_only=False)[order].astype(np.float64)
+    first = x > np.maximum.accumulate(np.concatenate([[-np.inf], x[:-1]]))
+    if not first.all():
+        order = order[first]
+        x = x[first]
     out = np.empty((len(grid), len(quantities)))
     for j, q in enumerate(quantities):
         y = rows.column(q).to_numpy(zero_copy_only=False)[order].astype(np.float64)
@@ -253,3 +263,47 @@ def reduce_steps(
 
 def _empty_dtype(column: str) -> str:
     return {"case": "object", "n": "int64"}.get(column, "float64")
+
+
+# the held states of load control averaged over realizations (holds.parquet): runs.parquet's lists
+HOLD_QUANTITIES = ("compaction_degree", "time_s", "piston_force_N", "vertical_pressure_MPa")
+
+
+def reduce_holds(runs: pd.DataFrame, swept: Mapping[str, Mapping[str, Any]] | None = None) -> pd.DataFrame:
+    """Mean, standard deviation and Student-t 95 % half-width of the held states, per case and load.
+
+    ``runs`` is runs.parquet of a load-controlled run: each ``ok`` realization lists, in
+    ``held_<q>``, the value of ``q`` at the end of each hold (:data:`HOLD_QUANTITIES`). One row per
+    case and load: ``case, load_level, load_N, n`` and ``<q>_mean, <q>_std, <q>_ci95`` (the
+    formulas of the module docstring), then the swept keys. Failed realizations are left out.
+    """
+    swept = swept or {}
+    frames = []
+    if "held_load_N" not in runs:
+        return pd.DataFrame(columns=["case", "load_level", "load_N", "n"])
+    ok = runs[(runs["status"] == "ok") & runs["held_load_N"].notna()]
+    for case, group in ok.groupby("case", sort=False):
+        loads = np.asarray(group["held_load_N"].iloc[0], np.float64)
+        frame: dict[str, Any] = {
+            "case": [case] * len(loads),
+            "load_level": np.arange(1, len(loads) + 1, dtype=np.int64),
+            "load_N": loads,
+            "n": np.full(len(loads), len(group), np.int64),
+        }
+        n = len(group)
+        for q in HOLD_QUANTITIES:
+            values = np.array([np.asarray(v, np.float64) for v in group[f"held_{q}"]])  # (n, loads)
+            mean = values.mean(axis=0)
+            if n > 1:
+                std = values.std(axis=0, ddof=1)
+                ci95 = stdtrit(n - 1, 0.975) * std / np.sqrt(n)
+            else:
+                std = ci95 = np.full(len(loads), np.nan)
+            frame[f"{q}_mean"], frame[f"{q}_std"], frame[f"{q}_ci95"] = mean, std, ci95
+        frame = pd.DataFrame(frame)
+        for key, value in swept.get(str(case), {}).items():
+            frame[key] = [value] * len(frame)
+        frames.append(frame)
+    if not frames:
+        return pd.DataFrame(columns=["case", "load_level", "load_N", "n"])
+    return pd.concat(frames, ignore_index=True)

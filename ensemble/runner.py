@@ -56,7 +56,7 @@ import ensemble
 from ensemble import io
 from ensemble.config import Config, config_hash, config_to_toml, expand_sweep
 from ensemble.realization import RealizationResult, simulate_realization
-from ensemble.reducer import reduce_steps
+from ensemble.reducer import reduce_holds, reduce_steps
 from ensemble.tables import RUNS_COLUMNS, SNAPSHOT_COLUMNS, STEPS_COLUMNS
 
 __all__ = [
@@ -88,6 +88,7 @@ TABLE_FILES = (
     "failures.parquet",
     "summary.parquet",
     "config.toml",
+    "holds.parquet",
 )
 
 # Types of the runs.parquet columns (nullable: a failed run leaves some out).
@@ -111,6 +112,8 @@ _RUN_TYPES = {
 
 # the lattices of the failing steps of failed realizations (one table for the run)
 FAILURES_FILE = TABLE_FILES[3]
+# the held states of load control averaged over realizations (ensemble.reducer.reduce_holds)
+HOLDS_FILE = TABLE_FILES[6]
 
 _EMPTY_STEPS_TYPES = {"case": pa.string(), "realization": pa.int64(), "step": pa.int64()}
 
@@ -574,5 +577,10 @@ def consolidate(
         if i >= 0:  # absent when no case has an ok realization
             summary_table = summary_table.set_column(i, key, summary_table.column(key).cast(typ))
     io.write_table(out_dir / "summary.parquet", summary_table, meta)
+    if any(c.cfg.loading.mode == "load" for c in cases):  # the held states (load control)
+        holds = reduce_holds(runs.to_pandas(), swept={c.name: c.point for c in cases})
+        io.write_table(out_dir / HOLDS_FILE, pa.Table.from_pandas(holds, preserve_index=False), meta)
+    else:
+        (out_dir / HOLDS_FILE).unlink(missing_ok=True)
     io.atomic_write_text(out_dir / "config.toml", config_to_toml(cfg))
     return runs.to_pandas(), summary

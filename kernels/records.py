@@ -179,6 +179,40 @@ class Schedule(NamedTuple):
     dt_max: float
 
 
+class Loading(NamedTuple):
+    """Load control (docs/model.md, Load control): a wall that is a rigid plate under a force schedule.
+
+    With ``wall >= 0`` that wall does not follow ``offset + rate t``: its position along its axis is
+    one more unknown of the Newton solve, tied to the particles it supports, and its equation is
+    the balance of the plate, ``R = F(t)`` (the packing's reaction ``R`` against the applied force
+    ``F``). ``F`` climbs from one level to the next over ``ramp`` and is then held until the plate's
+    speed falls below ``settle`` or for ``hold``, whichever comes first (the dead-weight test of
+    section 6). ``wall = -1``: displacement control, none of this is used.
+    """
+
+    wall: int  # the loaded wall (the piston), or -1: displacement control
+    levels: np.ndarray  # (L,) the applied force after each weight is placed [N]
+    ramp: float  # the time over which each weight is applied [ticks]
+    hold: float  # the longest hold of a level [ticks]
+    settle: float  # a hold ends when the plate is slower than this [mm per tick]
+    overlap_limit: float  # a core overlap past this stops the run: more than the cores bear [mm]
+    record_dz: float  # a record row at least each time the plate moved this far [mm]
+    offset_limit: float  # the plate's offset past which the run stops: more than it can carry [mm]
+    # state
+    level: np.ndarray  # (1,) int64: the level being applied or held
+    phase: np.ndarray  # (1,) int64: 0 ramp, 1 hold
+    t0: np.ndarray  # (1,) the phase's start [ticks]
+    applied: np.ndarray  # (1,) the applied force of the last completed step [N]
+    speed: np.ndarray  # (1,) the plate's speed over the last completed step [mm per tick]
+    hist: np.ndarray  # (H,) the plate's last offset increments, newest first [mm]
+    dts: np.ndarray  # (H,) their steps [ticks]
+    count: np.ndarray  # (1,) int64: increments in the history
+    rows: np.ndarray  # (1,) int64: record rows written since the buffer was last emptied
+    last_t: np.ndarray  # (1,) time of the last record row [ticks]
+    last_off: np.ndarray  # (1,) the plate's offset at the last record row [mm]
+    held: np.ndarray  # (1,) int64: 1 when the last call returned at the end of a hold
+
+
 class State(NamedTuple):
     """The loop's state and counters (one-element arrays)."""
 
@@ -330,4 +364,32 @@ def new_failure(n: int, dim: int) -> Failure:
         correction=np.full(1, np.nan),
         u=np.full((n, dim), np.nan),
         nbars=np.zeros(1, np.int64),
+    )
+
+
+def new_loading(history: int, wall: int = -1, levels=(), ramp: float = 0.0, hold: float = 0.0,
+                settle: float = 0.0, overlap_limit: float = np.inf,
+                record_dz: float = np.inf, offset_limit: float = np.inf) -> Loading:  # fmt: skip
+    """A Loading record; the default (``wall = -1``) is displacement control."""
+    return Loading(
+        wall=int(wall),
+        levels=np.asarray(levels, np.float64).reshape(-1) if len(levels) else np.zeros(1),
+        ramp=float(ramp),
+        hold=float(hold),
+        settle=float(settle),
+        overlap_limit=float(overlap_limit),
+        record_dz=float(record_dz),
+        offset_limit=float(offset_limit),
+        level=np.zeros(1, np.int64),
+        phase=np.zeros(1, np.int64),
+        t0=np.zeros(1),
+        applied=np.zeros(1),
+        speed=np.zeros(1),
+        hist=np.zeros(history),
+        dts=np.ones(history),
+        count=np.zeros(1, np.int64),
+        rows=np.zeros(1, np.int64),
+        last_t=np.full(1, -np.inf),
+        last_off=np.zeros(1),
+        held=np.zeros(1, np.int64),
     )

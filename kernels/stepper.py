@@ -45,6 +45,7 @@ NO_CONVERGENCE = 4  # Newton did not converge (Failure.residual, .correction)
 UNSETTLED = 5  # the verifications still changed supports after max_verify re-solves
 COINCIDENT = 6  # two bar ends at one centre: no bar direction (Failure.particle, .other)
 TOO_FAR = 7  # a particle moved more than MAX_MOVE of its radius in one step (Failure.particle)
+OVERLOADED = 8  # load control: a core overlap past Loading.overlap_limit, or the plate past offset_limit
 RETRY = -1  # internal: solve the same step again as a rearrangement pass
 
 # The incremental lattice keeps each bar's start direction within a step (section 2.2.2): a particle
@@ -147,7 +148,17 @@ R_NEWTON = 6
 R_RES = 7
 R_RETRI = 8
 R_TENSION = 9
-R_WALLS = 10  # reaction of wall w in column R_WALLS + w, offset R_WALLS + W + w, shear R_WALLS + 2W + w
+R_APPLIED = 10  # load control: the applied force [N] (0 under displacement control)
+R_EVENT = 11  # load control: EVENT_* of the row
+R_LEVEL = 12  # load control: the load level (index of Loading.levels)
+R_WALLS = 13  # reaction of wall w in column R_WALLS + w, offset R_WALLS + W + w, shear R_WALLS + 2W + w
+
+
+# load control's record events (column R_EVENT)
+EVENT_NONE = 0
+EVENT_SEATED = 1  # the plate was put down on the packing's top at the start of this step
+EVENT_RAMPED = 2  # the step ended a ramp: the level's full force is on
+EVENT_HELD = 3  # the step ended a hold: the held state of the level
 
 
 def record_columns(n_walls: int) -> int:
@@ -276,6 +287,18 @@ def _step_error(u, sup, hist, wts, kind, rp):
 
 
 @njit(cache=True)
+def _move_plate(u, contacts, pw, pax, psg, off_new, d):
+    """Move the load-controlled plate ``pw`` and the particles it supports by ``d`` along its axis
+    ``pax`` (``psg`` its sign): their increments, and the plate's offset ``off_new[pw]``."""
+    sup = contacts.support
+    for i in range(u.shape[0]):
+        if sup[i, pax] == pw:
+            u[i, pax] += d
+            contacts.prescribed[i, pax] += d
+    off_new[pw] += psg * d
+
+
+@njit(cache=True)
 def _same_2d(state, saved):
     """True when the per-axis contact state ``state`` (n, D) equals ``saved``: the supports (their
     increments follow) or the slip directions."""
@@ -288,7 +311,7 @@ def _same_2d(state, saved):
 
 @njit(cache=True)
 def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls, contacts, work,
-            state, friction):  # fmt: skip
+            state, friction, loading, plate, force, off_new):  # fmt: skip
     """Newton-Raphson on the step's increments ``u`` (n, D); returns (status, iterations or row,
     residual, fref, relative correction).
 
@@ -306,6 +329,11 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     the Coulomb forces of the sliding wall contacts join the nodal forces of each iterate
     (kernels.verification.friction_loads). In a rearrangement pass (``state.relaxing``) particle
     ``i`` is tied to its start by the spring ``state.tether[i]`` [N/mm] (run_steps).
+
+    With ``plate`` (load control, :class:`kernels.records.Loading`) the position of the wall
+    ``loading.wall`` is one more unknown, ``off_new[wall]``: the particles it supports move with it,
+    and its equation is the plate's balance ``R = force`` (docs/model.md, Load control). The
+    tangent of the plate is eliminated by its Schur complement on the factor of the free rows.
     """
     n = x0.shape[0]
     dim = x0.shape[1]
@@ -368,6 +396,52 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             if fixed[r] != fixed_f[r]:
                 same = False
                 break
+    # Load control (docs/model.md, Load control): the plate's displacement v along its axis moves
+    # every particle it supports by v. With c = K[free, P] 1 (the free rows' coupling to the
+    # plate's rows P) and kpp = 1^T K[P, P] 1, the linearised balances are
+    #     K_ff du_f + c dv = g_f,      s (c^T du_f + kpp dv) = F - R,
+    # R = -s (sum_P g + kv sum_V u) the packing's reaction on the plate (s its sign): its supports'
+    # and the virtual wall bars' to it (rows V, counted in the wall's reaction by
+    # kernels.verification.reactions; they anchor their particles to the step start, so they
+    # enter the plate's equation but not its coupling: w = c - kv 1_V). With a = K_ff^-1 g_f and
+    # b = K_ff^-1 c (one more solve with the factor at hand): dv = (s (F - R) - w^T a) /
+    # (kpp - w^T b) (the Schur complement: the packing's stiffness under the plate), du_f = a - b dv.
+    pw = loading.wall
+    pax = walls.axis[pw] if plate else 0
+    psg = walls.sign[pw] if plate else 1.0
+    npl = 0
+    if plate:
+        for i in range(n):
+            if sup[i, pax] == pw:
+                npl += 1
+        if npl == 0:
+            plate = False  # off the packing: run_steps seats it at the next step
+    nvi = 0
+    if plate:
+        for i in range(n):
+            if contacts.virtual[i, pax] == pw:
+                nvi += 1
+    vi_rows = np.empty(nvi, np.int64)
+    vi_part = np.empty(nvi, np.int64)
+    pl_rows = np.empty(npl, np.int64)
+    plrow = np.zeros(ndof if plate else 1, np.bool_)
+    cvec = np.zeros(ndof if plate else 1)
+    bvec = np.zeros(ndof if plate else 1)
+    if plate:
+        k = 0
+        for i in range(n):
+            if sup[i, pax] == pw:
+                pl_rows[k] = dim * perm[i] + pax
+                plrow[pl_rows[k]] = True
+                k += 1
+        k = 0
+        for i in range(n):
+            if contacts.virtual[i, pax] == pw:
+                vi_part[k] = i
+                vi_rows[k] = dim * perm[i] + pax
+                k += 1
+    dv = 0.0  # the plate's last correction
+    e_pl = 0.0  # its out-of-balance force F - R
     cheap = 0
     dnorm = np.inf
     unorm = 0.0
@@ -402,6 +476,23 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                         if not fixed[p + a]:
                             g[p + a] -= c * u[i, a]
                             ab[p + a, hb] += c
+        kpp = 0.0
+        if plate:
+            rsum = 0.0
+            for r in range(ndof):
+                cvec[r] = 0.0
+            for k in range(npl):
+                r = pl_rows[k]
+                rsum += g[r]
+                for j in range(max(0, r - hb), min(ndof, r + hb + 1)):
+                    kj = ab[r, hb - (r - j)] if j <= r else ab[j, hb - (j - r)]
+                    if plrow[j]:
+                        kpp += kj
+                    elif not fixed[j]:
+                        cvec[j] += kj
+            for k in range(nvi):
+                rsum += materials.kv * u[vi_part[k], pax]
+            e_pl = force + psg * rsum  # F - R
         kd = 0.0
         for r in range(ndof):
             if not fixed[r]:
@@ -418,6 +509,9 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         for i in range(n):
             for a in range(dim):
                 fl += fext[i, a] * fext[i, a]
+        if plate:
+            rfree += e_pl * e_pl
+            fl += force * force
         fref = np.sqrt(rfix) + np.sqrt(fl)
         if fref * tol < ffloor:
             fref = ffloor / tol
@@ -437,6 +531,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 for a in range(dim):
                     if not fixed[p + a]:
                         u[i, a] -= half * du[p + a]
+            if plate:
+                _move_plate(u, contacts, pw, pax, psg, off_new, -half * dv)
             lam = half
             dnorm *= 0.5
             continue
@@ -475,6 +571,28 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if nslip > 0:
             _woodbury(abf, hb, work.first, slip_b, wbuf, du)
         dn = 0.0
+        if plate:
+            for r in range(ndof):
+                bvec[r] = 0.0 if fixed[r] else cvec[r]
+            band_solve(abf, ndof, hb, bvec, work.first)
+            if nslip > 0:
+                _woodbury(abf, hb, work.first, slip_b, wbuf, bvec)
+            ca = 0.0
+            cb = 0.0
+            for r in range(ndof):
+                if not fixed[r]:
+                    ca += cvec[r] * du[r]
+                    cb += cvec[r] * bvec[r]
+            for k in range(nvi):
+                ca -= materials.kv * du[vi_rows[k]]
+                cb -= materials.kv * bvec[vi_rows[k]]
+            schur = kpp - cb
+            dv = (psg * e_pl - ca) / schur if schur > 0.0 else 0.0
+            for r in range(ndof):
+                if not fixed[r]:
+                    du[r] -= bvec[r] * dv
+            _move_plate(u, contacts, pw, pax, psg, off_new, dv)
+            dn += npl * dv * dv
         un = 0.0
         for i in range(n):
             p = dim * perm[i]
@@ -585,17 +703,127 @@ def _has_friction(walls):
 
 
 @njit(cache=True)
+def _applied_force(loading, t):
+    """The force of the load schedule at time ``t`` [N]: the level's, or on its ramp from the last
+    level's (from 0 for the first)."""
+    k = loading.level[0]
+    f1 = loading.levels[k]
+    if loading.phase[0] != 0 or loading.ramp <= 0.0:
+        return f1
+    f0 = loading.levels[k - 1] if k > 0 else 0.0
+    share = (t - loading.t0[0]) / loading.ramp
+    share = min(1.0, max(0.0, share))
+    return f0 + (f1 - f0) * share
+
+
+@njit(cache=True)
+def _phase_end(loading):
+    """The latest end of the current ramp or hold [ticks]."""
+    return loading.t0[0] + (loading.ramp if loading.phase[0] == 0 else loading.hold)
+
+
+@njit(cache=True)
+def _advance_phase(loading, t):
+    """After a step that ended at ``t``: end the ramp or the hold when due; returns the EVENT_*.
+
+    A ramp ends at its length; a hold ends at ``Loading.hold`` or at the first step after its start
+    at which the plate moved slower than ``Loading.settle``, whichever comes first. The next level
+    starts with its ramp (or with its hold for ``ramp = 0``, a step load).
+    """
+    event = EVENT_NONE
+    if loading.phase[0] == 0:
+        te = loading.t0[0] + loading.ramp
+        if t >= te - 1e-9 * (1.0 + abs(te)):
+            loading.phase[0] = 1
+            loading.t0[0] = t
+            event = EVENT_RAMPED
+    if loading.phase[0] == 1:
+        te = loading.t0[0] + loading.hold
+        if t >= te - 1e-9 * (1.0 + abs(te)) or (loading.speed[0] < loading.settle and t > loading.t0[0]):
+            event = EVENT_HELD
+            loading.level[0] += 1
+            loading.phase[0] = 0 if loading.ramp > 0.0 else 1
+            loading.t0[0] = t
+    return event
+
+
+@njit(cache=True)
+def _plate_prediction(loading, dt):
+    """The plate's predicted offset increment over a step of ``dt``: its last velocity carried over,
+    or the last two extrapolated linearly (candidates 0 and 1 of _pred_weights)."""
+    c = loading.count[0]
+    if c == 0:
+        return 0.0
+    h = loading.hist
+    dts = loading.dts
+    if c == 1:
+        return dt * h[0] / dts[0]
+    cc = (dts[0] + dt) / (dts[0] + dts[1])
+    return dt * (1.0 + cc) * h[0] / dts[0] - dt * cc * h[1] / dts[1]
+
+
+@njit(cache=True)
+def _seat_plate(x0, rp, walls, pw):
+    """The offset at which the plate ``pw`` touches the packing's outermost rim, and that particle."""
+    a = walls.axis[pw]
+    sg = walls.sign[pw]
+    best = np.inf
+    k = -1
+    for i in range(x0.shape[0]):
+        o = sg * x0[i, a] - rp[i]
+        if o < best:
+            best = o
+            k = i
+    return best, k
+
+
+@njit(cache=True)
+def _write_record(rec, row, step, t, nb, counts, newton, res, retries, contacts, off, walls, dim,
+                  applied, event, level):  # fmt: skip
+    """One row of the record buffer (the R_* columns)."""
+    n_walls = walls.axis.shape[0]
+    rec[row, R_STEP] = step
+    rec[row, R_T] = t
+    rec[row, R_NBARS] = nb
+    rec[row, R_NNONE] = counts[0]
+    rec[row, R_NBINDER] = counts[1]
+    rec[row, R_NCORE] = counts[2]
+    rec[row, R_TENSION] = counts[3]
+    rec[row, R_NEWTON] = newton
+    rec[row, R_RES] = res
+    rec[row, R_RETRI] = retries
+    rec[row, R_APPLIED] = applied
+    rec[row, R_EVENT] = event
+    rec[row, R_LEVEL] = level
+    for w in range(n_walls):
+        rec[row, R_WALLS + w] = contacts.reaction[w]
+        rec[row, R_WALLS + n_walls + w] = off[w]
+        rec[row, R_WALLS + 2 * n_walls + w] = contacts.shear[w, (walls.axis[w] + 1) % dim]
+
+
+# load control: a record row at least when the time since the last one reached this share of the
+# time since the phase (ramp or hold) began: about 50 rows a decade of a creep
+RECORD_LOG_SHARE = 0.05
+
+
+@njit(cache=True)
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
-    bars, work, failure, rec,
+    bars, work, failure, rec, loading,
 ):  # fmt: skip
     """Advance the compaction; returns one of the codes DONE, REBUILD, STOP, SINGULAR,
-    NO_CONVERGENCE, UNSETTLED, COINCIDENT, TOO_FAR.
+    NO_CONVERGENCE, UNSETTLED, COINCIDENT, TOO_FAR, OVERLOADED.
 
     ``pos`` (n, D) is updated in place. ``state.t`` [ticks] is the time of the last completed step;
     a call resumes after it. ``rec`` receives one row per time in ``schedule.record_t`` (at the row
     of its index). The bars of the last step are left in ``bars`` (``state.nbars`` of them) for
     snapshots. A failure fills ``failure``.
+
+    Under load control (``loading.wall >= 0``, :class:`kernels.records.Loading`) that wall is a plate
+    whose position is solved for, under the force schedule of ``loading``; the records are written
+    at ``loading.rows`` (at events, log-spaced in time within each phase, and each
+    ``loading.record_dz`` of plate travel) instead of at ``schedule.record_t``, a full buffer and the
+    end of each hold return STOP (``loading.held``), and the end of the last hold returns DONE.
     """
     n = pos.shape[0]
     dim = pos.shape[1]
@@ -651,6 +879,12 @@ def run_steps(
     # the smallest sub-step a cut-back may take [ticks]; ROUNDOFF-proof against halvings of dt
     dt_floor = schedule.dt * numerics.min_substep_ratio * (1.0 - 1e-12)
     adaptive = schedule.step_tol > 0.0
+    load_on = loading.wall >= 0
+    pw = loading.wall if load_on else 0
+    pax = walls.axis[pw]
+    n_levels = loading.levels.shape[0]
+    loading.held[0] = 0
+    off1 = 0.0
     while state.t[0] < schedule.t_end:
         step = state.step[0] + 1
         t_old = state.t[0]
@@ -661,17 +895,24 @@ def run_steps(
             t_next = schedule.record_t[rk]
         if sk < nstop and schedule.stop_t[sk] < t_next:
             t_next = schedule.stop_t[sk]
+        if load_on:
+            te = _phase_end(loading)
+            if t_old < te < t_next:
+                t_next = te
         if t_old + dt > t_next:
             dt = t_next - t_old
         t_new = t_old + dt
         dt_s = dt * schedule.dt_s  # a rearrangement pass keeps the sub-step's dashpot rate (Eq. 8)
         hold_ticks = HOLD_TICKS * max(1.0, dt)  # at least HOLD_TICKS of the step of fixed steps
         mat = materials
-        if adaptive and dt > schedule.dt:
+        if (adaptive and dt > schedule.dt) or (load_on and dt != schedule.dt):
             # A virtual bar resists only the step's increment, kv (d_start - d) (section 3.3): a
             # drag of coefficient kv dt_s. A step longer than Schedule.dt keeps that of steps of
             # Schedule.dt, so that the equations are those of fixed steps of compaction.dt_s
-            # (docs/model.md); a shorter one keeps kv, as the sub-steps of a cut-back do.
+            # (docs/model.md); a shorter one keeps kv, as the sub-steps of a cut-back do, except
+            # under load control: a plate whose load the contacts cannot yet carry moves against
+            # that drag, at a speed no step size may change (with kv kept, a plate held by
+            # virtual bars moves F / kv in any step, and a shorter step cannot shrink it).
             mat = Materials(materials.ks, materials.E, materials.eta,
                             materials.kv * schedule.dt / dt, materials.wall_strength)
         if state.relaxing[0] != 0:
@@ -693,6 +934,27 @@ def run_steps(
         for i in range(n):
             for a in range(dim):
                 x0[i, a] = pos[i, a]
+        plate = load_on and state.relaxing[0] == 0  # in a rearrangement pass the plate is held
+        seated = False
+        force = 0.0
+        pl_pred = 0.0
+        if plate:
+            force = _applied_force(loading, t_new)
+            on = False
+            for i in range(n):
+                if sup[i, pax] == pw:
+                    on = True
+                    break
+            if not on:  # off the packing (the start, or its supports released): put it down
+                o, k = _seat_plate(x0, rp, walls, pw)
+                walls.offset[pw] = o
+                off_old[pw] = o
+                if step > 1:
+                    sup[k, pax] = pw
+                loading.count[0] = 0  # the seat is no velocity to extrapolate
+                seated = True
+            pl_pred = _plate_prediction(loading, dt)
+            off_new[pw] = off_old[pw] + pl_pred
         if step == 1:
             assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
         _copy_2d(saved_sup, sup)
@@ -735,6 +997,8 @@ def run_steps(
             _copy_2d(sup, saved_sup)
             _copy_2d(contacts.tangent, saved_tan)
             _copy_2d(contacts.slip, saved_slip)
+            if plate:
+                off_new[pw] = off_old[pw] + pl_pred
             refresh_supports(x0, rp, walls, off_new, contacts)
             status = CONVERGED
             changes = 0
@@ -754,6 +1018,11 @@ def run_steps(
                     # solution of this problem, already converged. Take it back instead of
                     # re-solving; the released particle keeps its support (released = 2).
                     _copy_2d(u, u1)
+                    if plate:  # the plate and the particles on it as the first solve left them
+                        off_new[pw] = off1
+                        for i in range(n):
+                            if sup[i, pax] == pw:
+                                contacts.prescribed[i, pax] = u[i, pax]
                     work.g[:] = g1
                     bars.force[:nb] = bn1[:nb]
                     bars.law[:nb] = bt1[:nb]
@@ -764,7 +1033,7 @@ def run_steps(
                     # a re-solve after a support change starts from the last solution
                     status, its, res, fref, drel = _newton(
                         x0, u, bars, nb, lattice, particles, mat, numerics, dt_s, walls,
-                        contacts, work, state, friction,
+                        contacts, work, state, friction, loading, plate, force, off_new,
                     )
                     if status == NEWTON_SINGULAR:
                         break
@@ -785,6 +1054,7 @@ def run_steps(
                         bd1[:nb] = bars.length[:nb]
                         res1 = res
                         fref1 = fref
+                        off1 = off_new[pw]
                 changes = verify_supports(
                     x0, u, rp, walls, off_new, t_new, work.g, lattice.perm, materials.wall_strength,
                     numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, hold_ticks,
@@ -867,6 +1137,9 @@ def run_steps(
         if adaptive and fail_code == DONE and not relaxing:
             if predictor.count[0] >= PRED_NEEDS[1]:
                 err = _step_error(u, sup, hist, wts, predictor.kind[0], rp) / schedule.step_tol
+            if plate and loading.count[0] >= 2 and not seated:  # the plate's own error
+                e = abs(off_new[pw] - off_old[pw] - pl_pred) / (numerics.scale * schedule.step_tol)
+                err = max(err, e)
             if err > 1.0 and state.jumped[0] == 0 and 0.5 * dt >= dt_floor:
                 reject = not (state.err_rej[0] > 0.0
                               and err > state.err_rej[0] * np.sqrt(dt / state.dt_rej[0]))
@@ -987,11 +1260,25 @@ def run_steps(
             if res > state.max_residual[0]:
                 state.max_residual[0] = res
             state.last_residual[0] = res
+            if plate:  # the plate stays where the step left it, and its history grows
+                inc = off_new[pw] - off_old[pw]
+                walls.offset[pw] = off_new[pw]
+                for k in range(loading.hist.shape[0] - 1, 0, -1):
+                    loading.hist[k] = loading.hist[k - 1]
+                    loading.dts[k] = loading.dts[k - 1]
+                loading.hist[0] = inc
+                loading.dts[0] = dt
+                loading.count[0] += 1
+                loading.speed[0] = abs(inc) / dt
+                loading.applied[0] = force
         box_bounds(walls, off_new, lo, hi)
         worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
                                          numerics.overlap_rtol)
         if worst > state.max_overlap[0]:
             state.max_overlap[0] = worst
+        if load_on and (worst > loading.overlap_limit or walls.offset[pw] > loading.offset_limit):
+            _record_failure(failure, step, t_new, u, nb)
+            return OVERLOADED
         if relaxing:
             state.relaxing[0] = 0
             state.passes[0] += 1
@@ -1005,23 +1292,32 @@ def run_steps(
         state.step[0] = step
         state.nbars[0] = nb_lattice
         steps_this_call += 1
-        if rk < nrec and schedule.record_t[rk] <= t_new:
+        if load_on:
+            ph_t0 = loading.t0[0]
+            level = loading.level[0]
+            event = _advance_phase(loading, t_new)
+            if seated and event == EVENT_NONE:
+                event = EVENT_SEATED
+            if (event != EVENT_NONE or step == 1
+                    or t_new - loading.last_t[0] >= RECORD_LOG_SHARE * (t_new - ph_t0)
+                    or abs(off_new[pw] - loading.last_off[0]) >= loading.record_dz):
+                reactions(work.g, lattice.perm, contacts, u, mat.kv, walls)
+                _count_bars(bars, nb_lattice, particles, counts)
+                _write_record(rec, loading.rows[0], step, t_new, nb_lattice, counts, it_step, res,
+                              retries, contacts, off_new, walls, dim, force, event, level)
+                loading.rows[0] += 1
+                loading.last_t[0] = t_new
+                loading.last_off[0] = off_new[pw]
+            if event == EVENT_HELD:
+                loading.held[0] = 1
+                return DONE if loading.level[0] >= n_levels else STOP
+            if loading.rows[0] >= rec.shape[0]:
+                return STOP
+        elif rk < nrec and schedule.record_t[rk] <= t_new:
             reactions(work.g, lattice.perm, contacts, u, mat.kv, walls)
             _count_bars(bars, nb_lattice, particles, counts)
-            rec[rk, R_STEP] = step
-            rec[rk, R_T] = t_new
-            rec[rk, R_NBARS] = nb_lattice
-            rec[rk, R_NNONE] = counts[0]
-            rec[rk, R_NBINDER] = counts[1]
-            rec[rk, R_NCORE] = counts[2]
-            rec[rk, R_TENSION] = counts[3]
-            rec[rk, R_NEWTON] = it_step
-            rec[rk, R_RES] = res
-            rec[rk, R_RETRI] = retries
-            for w in range(n_walls):
-                rec[rk, R_WALLS + w] = contacts.reaction[w]
-                rec[rk, R_WALLS + n_walls + w] = off_new[w]
-                rec[rk, R_WALLS + 2 * n_walls + w] = contacts.shear[w, (walls.axis[w] + 1) % dim]
+            _write_record(rec, rk, step, t_new, nb_lattice, counts, it_step, res, retries, contacts,
+                          off_new, walls, dim, 0.0, EVENT_NONE, 0)
             rk += 1
         if sk < nstop and schedule.stop_t[sk] <= t_new:
             return STOP

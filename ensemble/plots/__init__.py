@@ -37,6 +37,7 @@ from ensemble.plots._common import (
     TablesError,
     load_tables,
 )
+from ensemble.plots.creep import creep_figure
 from ensemble.plots.failure import failed_realizations, failure_figure
 from ensemble.plots.lattice import lattice_figure
 from ensemble.plots.loads import (
@@ -66,6 +67,7 @@ __all__ = [
     "pair_force_figure",
     "density_pressure_figure",
     "stress_strain_figure",
+    "creep_figure",
     "parse_measured",
     "save_figure",
     "plot_directory",
@@ -84,6 +86,7 @@ FIGURES: tuple[tuple[str, str, Callable[..., Figure]], ...] = (
     ("pair-force", "Fig. 14b", pair_force_figure),
     ("density-pressure", "Fig. 15", density_pressure_figure),
     ("stress-strain", "Fig. 17c/d", stress_strain_figure),
+    ("creep", "Fig. 17a/b", creep_figure),
     ("failure", "why a realization stopped", failure_figure),
 )
 # failure figures drawn at most (one per failed realization)

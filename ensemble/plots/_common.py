@@ -38,7 +38,7 @@ MEASURED_MAX_COMPACTION = {"pervious-pc025": 0.035, "pervious-pc030": 0.060}
 # smoke scene against 1e-4 at the end), drawn hollow and left out of the Fig. 13a fit.
 K0_LOADED_FRACTION = 1e-6
 
-_TABLES = ("runs", "steps", "summary", "snapshots", "failures")
+_TABLES = ("runs", "steps", "summary", "snapshots", "failures", "holds")
 _DPI = 110
 
 
@@ -81,6 +81,7 @@ class Tables:
     summary: pd.DataFrame | None = None
     snapshots: pd.DataFrame | None = None
     failures: pd.DataFrame | None = None  # the lattices of failing steps (failures.parquet)
+    holds: pd.DataFrame | None = None  # load control: the held states (holds.parquet)
     config: dict[str, Any] = field(default_factory=dict)
     missing: dict[str, str] = field(default_factory=dict)
 

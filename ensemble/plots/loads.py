@@ -24,6 +24,7 @@ from ensemble.plots._common import (
     _sci,
     _title,
 )
+from ensemble.plots.creep import held_stress_strain_figure
 
 # ---------------------------------------------------------------------------------------------
 # Fig. 13a
@@ -190,6 +191,8 @@ def stress_strain_figure(tables: Tables, measured: Sequence[tuple[float, float]]
     marked; for the scenes ``pervious-pc025`` / ``pervious-pc030`` the maximum compaction the
     paper measured (about 3.5 % and 6.0 %, :data:`MEASURED_MAX_COMPACTION`) is a vertical line.
     """
+    if tables.runs is not None and "held_load_N" in tables.runs:  # load control: the held states
+        return held_stress_strain_figure(tables, measured)
     curves, source = _mean_curves(tables, ["vertical_pressure_MPa"])
     cases = list(dict.fromkeys(curves["case"]))
     colours = _case_colours(cases)
