@@ -301,6 +301,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             overlap_limit=OVERLOAD_SHARE * rc_min if rc_min > 0.0 else np.inf,
             record_dz=float(cfg.output.record_every * h0),
             offset_limit=-(h0 - float(c.displacement_mm)),
+            max_speed=float(c.velocity_mm_s * dt),
         )  # fmt: skip
         loading.phase[0] = 0 if ramp_t > 0.0 else 1
     else:
@@ -363,6 +364,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             "dt_s": float(dt),
             "virtual_stiffness_used_N_per_mm": float(kv),
             "compaction_wall_s": time.perf_counter() - t0,
+            **({"capped_steps": int(loading.capped_steps[0])} if load_mode else {}),
         }
 
     def failed(message: str, kind: type[SimulationError] = SimulationError,

@@ -177,7 +177,8 @@ class LoadingConfig:
     ``load``: the dead-weight test of section 6: the piston is a plate under a schedule of forces,
     each weight applied over ``ramp_s`` and held until the plate moves slower than
     ``settle_rate_mm_s`` or for ``hold_s``; ``compaction.displacement_mm`` is then the largest
-    travel allowed."""
+    travel allowed, and ``compaction.velocity_mm_s`` the plate's largest speed (a weight lowered
+    onto a sample that yields under it: docs/model.md, Load control)."""
 
     mode: str = "displacement"
     loads_N: tuple[float, ...] = ()  # the total force after each weight is placed

@@ -198,6 +198,7 @@ class Loading(NamedTuple):
     overlap_limit: float  # a core overlap past this stops the run: more than the cores bear [mm]
     record_dz: float  # a record row at least each time the plate moved this far [mm]
     offset_limit: float  # the plate's offset past which the run stops: more than it can carry [mm]
+    max_speed: float  # the plate moves inward no faster than this [mm per tick] (docs/model.md)
     # state
     level: np.ndarray  # (1,) int64: the level being applied or held
     phase: np.ndarray  # (1,) int64: 0 ramp, 1 hold
@@ -211,6 +212,8 @@ class Loading(NamedTuple):
     last_t: np.ndarray  # (1,) time of the last record row [ticks]
     last_off: np.ndarray  # (1,) the plate's offset at the last record row [mm]
     held: np.ndarray  # (1,) int64: 1 when the last call returned at the end of a hold
+    capped: np.ndarray  # (1,) int64: 1 while the plate moves at max_speed (the load not carried)
+    capped_steps: np.ndarray  # (1,) int64: steps taken so, summed
 
 
 class State(NamedTuple):
@@ -369,7 +372,8 @@ def new_failure(n: int, dim: int) -> Failure:
 
 def new_loading(history: int, wall: int = -1, levels=(), ramp: float = 0.0, hold: float = 0.0,
                 settle: float = 0.0, overlap_limit: float = np.inf,
-                record_dz: float = np.inf, offset_limit: float = np.inf) -> Loading:  # fmt: skip
+                record_dz: float = np.inf, offset_limit: float = np.inf,
+                max_speed: float = np.inf) -> Loading:  # fmt: skip
     """A Loading record; the default (``wall = -1``) is displacement control."""
     return Loading(
         wall=int(wall),
@@ -380,6 +384,7 @@ def new_loading(history: int, wall: int = -1, levels=(), ramp: float = 0.0, hold
         overlap_limit=float(overlap_limit),
         record_dz=float(record_dz),
         offset_limit=float(offset_limit),
+        max_speed=float(max_speed),
         level=np.zeros(1, np.int64),
         phase=np.zeros(1, np.int64),
         t0=np.zeros(1),
@@ -392,4 +397,6 @@ def new_loading(history: int, wall: int = -1, levels=(), ramp: float = 0.0, hold
         last_t=np.full(1, -np.inf),
         last_off=np.zeros(1),
         held=np.zeros(1, np.int64),
+        capped=np.zeros(1, np.int64),
+        capped_steps=np.zeros(1, np.int64),
     )

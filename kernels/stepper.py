@@ -801,6 +801,24 @@ def _write_record(rec, row, step, t, nb, counts, newton, res, retries, contacts,
         rec[row, R_WALLS + 2 * n_walls + w] = contacts.shear[w, (walls.axis[w] + 1) % dim]
 
 
+# load control: the plate's speed limit is switched on or off at most this often in one step
+MAX_CAP_SWITCHES = 2
+
+
+@njit(cache=True)
+def _plate_reaction(g, perm, contacts, u, kv, pw, pax, psg):
+    """The packing's reaction on the plate ``pw`` [N]: its supports' ``-g`` and its virtual wall
+    bars' ``kv u``, compressive positive (as kernels.verification.reactions counts them)."""
+    dim = u.shape[1]
+    s = 0.0
+    for i in range(u.shape[0]):
+        if contacts.support[i, pax] == pw:
+            s += g[dim * perm[i] + pax]
+        if contacts.virtual[i, pax] == pw:
+            s += kv * u[i, pax]
+    return -psg * s
+
+
 # load control: a record row at least when the time since the last one reached this share of the
 # time since the phase (ramp or hold) began: about 50 rows a decade of a creep
 RECORD_LOG_SHARE = 0.05
@@ -882,6 +900,7 @@ def run_steps(
     load_on = loading.wall >= 0
     pw = loading.wall if load_on else 0
     pax = walls.axis[pw]
+    psg = walls.sign[pw]
     n_levels = loading.levels.shape[0]
     loading.held[0] = 0
     off1 = 0.0
@@ -955,6 +974,9 @@ def run_steps(
                 seated = True
             pl_pred = _plate_prediction(loading, dt)
             off_new[pw] = off_old[pw] + pl_pred
+        cap_inc = loading.max_speed * dt  # the plate's largest inward increment of the step
+        capped = plate and loading.capped[0] != 0
+        switches = 0
         if step == 1:
             assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
         _copy_2d(saved_sup, sup)
@@ -998,7 +1020,7 @@ def run_steps(
             _copy_2d(contacts.tangent, saved_tan)
             _copy_2d(contacts.slip, saved_slip)
             if plate:
-                off_new[pw] = off_old[pw] + pl_pred
+                off_new[pw] = off_old[pw] + (cap_inc if capped else pl_pred)
             refresh_supports(x0, rp, walls, off_new, contacts)
             status = CONVERGED
             changes = 0
@@ -1033,7 +1055,8 @@ def run_steps(
                     # a re-solve after a support change starts from the last solution
                     status, its, res, fref, drel = _newton(
                         x0, u, bars, nb, lattice, particles, mat, numerics, dt_s, walls,
-                        contacts, work, state, friction, loading, plate, force, off_new,
+                        contacts, work, state, friction, loading, plate and not capped, force,
+                        off_new,
                     )
                     if status == NEWTON_SINGULAR:
                         break
@@ -1069,6 +1092,20 @@ def run_steps(
                 if changes != 0:
                     # the last re-solve still left a particle through a wall: never accept it
                     fail_code = UNSETTLED
+                elif plate and switches < MAX_CAP_SWITCHES:
+                    # the plate's speed limit (docs/model.md, Load control): a plate that would move
+                    # inward faster than Loading.max_speed moves at it, driven like the piston of
+                    # displacement control; a capped plate on which the packing pushes back more
+                    # than the load is solved for again
+                    if not capped and off_new[pw] - off_old[pw] > cap_inc * (1.0 + 1e-9):
+                        capped = True
+                        switches += 1
+                        continue
+                    if capped and _plate_reaction(work.g, lattice.perm, contacts, u, mat.kv, pw,
+                                                  pax, psg) > force:  # fmt: skip
+                        capped = False
+                        switches += 1
+                        continue
                 break
             # section 2.2.3: a singular matrix (mechanism) -> retriangulate with a larger cut-off
             work.has_factor[0] = False
@@ -1111,7 +1148,12 @@ def run_steps(
             go = False
             winc = 0.0  # the walls' largest increment in the step
             for w in range(n_walls):
-                winc = max(winc, abs(off_new[w] - off_old[w]))
+                d = abs(off_new[w] - off_old[w])
+                if plate and w == pw:
+                    # a load-controlled plate moves with a jump under it rather than driving it:
+                    # it counts for no more than its speed limit allows over the step
+                    d = min(d, cap_inc)
+                winc = max(winc, d)
             if (state.rested[0] == 0 and state.passes[0] < MAX_PASSES
                     and ratio * MAX_MOVE * rp[failure.particle[0]] > JUMP * winc):
                 if state.relax_dt[0] > 0.0 and dt <= state.relax_dt[0] * (1.0 + 1e-12):
@@ -1271,6 +1313,9 @@ def run_steps(
                 loading.count[0] += 1
                 loading.speed[0] = abs(inc) / dt
                 loading.applied[0] = force
+                loading.capped[0] = 1 if capped else 0
+                if capped:
+                    loading.capped_steps[0] += 1
         box_bounds(walls, off_new, lo, hi)
         worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
                                          numerics.overlap_rtol)

@@ -115,6 +115,7 @@ def test_replaying_the_piston_force_of_a_displacement_run_gives_back_its_displac
     replay = load_config(SMOKE, {
         **over, "loading.mode": "load", "loading.loads_N": force.tolist(), "loading.ramp_s": dt,
         "loading.hold_s": 0.0, "compaction.displacement_mm": 19.0,
+        "compaction.velocity_mm_s": 300.0,  # the plate's speed limit far above the piston's
     })  # fmt: skip
     loaded = compact(replay, packing).steps
     held = loaded[loaded.event == "held"]
@@ -187,17 +188,24 @@ def test_bad_loading_keys_are_refused_naming_the_key(over, key, words):
 
 def test_a_load_past_the_travel_allowed_stops_with_a_message_not_a_hang():
     """A load the soft smoke packing carries only past 2 mm of travel, with 1 mm allowed: the run
-    stops at the step that passes it, naming the load and the key to change."""
+    stops at the step that passes it, naming the load and the key to change. On its way the plate
+    never went faster than its speed limit, compaction.velocity_mm_s (10 mm/s here): the packing
+    does not carry the load, so the plate is lowered at that speed."""
     cfg = load_config(SMOKE, {
         "output.snapshots_at": [], "loading.mode": "load", "loading.loads_N": [0.05],
         "loading.ramp_s": 0.01, "loading.hold_s": 1.0, "compaction.displacement_mm": 1.0,
-        "compaction.adaptive": True, "compaction.dt_max_s": 0.01,
+        "compaction.adaptive": True, "compaction.dt_max_s": 0.01, "compaction.velocity_mm_s": 10.0,
     })  # fmt: skip
     with pytest.raises(SimulationError) as e:
         compact(cfg, pack(cfg, np.random.default_rng(0)))
     msg = str(e.value)
     assert "drove the piston past compaction.displacement_mm = 1 mm" in msg and "0.05 N" in msg
-    assert e.value.steps is not None and len(e.value.steps) > 0
+    steps = e.value.steps
+    assert steps is not None and len(steps) > 3
+    speed = np.diff(steps.piston_displacement_mm.to_numpy()[1:]) / np.diff(steps.time_s.to_numpy()[1:])
+    assert speed.max() <= 10.0 * (1 + 1e-9)  # the first row holds the seat on the packing
+    assert speed.max() >= 10.0 * (1 - 1e-9)  # and the limit was reached: the load is not carried
+    assert e.value.summary["capped_steps"] > 0
 
 
 def test_a_load_the_cores_cannot_bear_stops_with_a_message():
@@ -207,7 +215,7 @@ def test_a_load_the_cores_cannot_bear_stops_with_a_message():
         "output.snapshots_at": [], "loading.mode": "load", "loading.loads_N": [1.0],
         "loading.ramp_s": 0.02, "loading.hold_s": 0.1, "compaction.adaptive": True,
         "compaction.dt_max_s": 0.01, "materials.core_stiffness_MPa_per_mm": 1e-3,
-        "compaction.displacement_mm": 15.0,
+        "compaction.displacement_mm": 15.0, "compaction.velocity_mm_s": 1000.0,
     })  # fmt: skip
     with pytest.raises(SimulationError) as e:
         compact(cfg, pack(cfg, np.random.default_rng(0)))

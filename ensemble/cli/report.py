@@ -11,8 +11,9 @@ import pandas as pd
 
 from ensemble.cli.options import fail
 from ensemble.io import read_frame, read_metadata
+from ensemble.reducer import reduce_holds
 
-__all__ = ["format_summary", "format_report", "command"]
+__all__ = ["format_summary", "format_report", "format_holds", "command"]
 
 # (summary quantity, column header, number format)
 _COLUMNS = [
@@ -87,6 +88,7 @@ def format_report(
 ) -> str:
     """Per case: realizations ok / failed, run time, and :func:`format_summary`."""
     what = "Student-t 95 % half-width of the mean" if spread == "ci95" else "standard deviation"
+    holds = reduce_holds(runs) if "held_load_N" in runs else None
     lines = [title] if title else []
     wall = runs["wall_s"].astype(float)
     n_ok = int((runs["status"] == "ok").sum())
@@ -113,7 +115,25 @@ def format_report(
             what = "jammed" if bad["status"] == "jammed" else "failed"
             lines.append(f"  {what}: realization {bad['realization']}: {bad['error']}")
         lines.append(format_summary(summary, case, at=at, spread=spread))
+        if holds is not None:
+            lines.append(format_holds(holds, case, spread=spread))
     return "\n".join(lines)
+
+
+def format_holds(holds: pd.DataFrame, case: str, spread: str = "ci95") -> str:
+    """The held states of load control (holds.parquet) of one case, one line per load."""
+    h = holds[holds["case"].astype(str) == str(case)]
+    if h.empty:
+        return "  held states: none (no ok realization)"
+    rows = [f"  held states (load control), {int(h['n'].max())} realization(s):",
+            "    load [N]   p_vert [MPa]   compaction degree      time [s]"]  # fmt: skip
+    for _, r in h.iterrows():
+        rows.append(
+            f"    {r['load_N']:8.4g}   {r['vertical_pressure_MPa_mean']:12.4g}   "
+            f"{_cell(r['compaction_degree_mean'], r[f'compaction_degree_{spread}'], '{:.4f}'):>17}   "
+            f"{_cell(r['time_s_mean'], r[f'time_s_{spread}'], '{:.4g}'):>14}"
+        )
+    return "\n".join(rows)
 
 
 @click.command("report")
