@@ -440,6 +440,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 vi_part[k] = i
                 vi_rows[k] = dim * perm[i] + pax
                 k += 1
+    fcol = np.zeros(nslip)  # the plate's column in the sliding rows (friction)
     dv = 0.0  # the plate's last correction
     e_pl = 0.0  # its out-of-balance force F - R
     cheap = 0
@@ -493,6 +494,20 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             for k in range(nvi):
                 rsum += materials.kv * u[vi_part[k], pax]
             e_pl = force + psg * rsum  # F - R
+            # a sliding contact's Coulomb force follows its normal reaction, which the plate's rows
+            # move: the plate's column of the non-symmetric tangent gains c sum_P K[a, P] in the
+            # sliding row (as the Woodbury coupling rows of the free columns below)
+            for k in range(nslip):
+                fcol[k] = 0.0
+                w = slip_w[k]
+                p = dim * perm[slip_i[k]]
+                ra = p + walls.axis[w]
+                if normal_force(slip_i[k], w, walls, sup, g, p) > 0.0:
+                    c = slip_s[k] * walls.mu[w] * walls.sign[w]
+                    for q in range(npl):
+                        r = pl_rows[q]
+                        if abs(r - ra) <= hb:
+                            fcol[k] += c * (ab[ra, hb - (ra - r)] if r <= ra else ab[r, hb - (r - ra)])
         kd = 0.0
         for r in range(ndof):
             if not fixed[r]:
@@ -574,6 +589,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if plate:
             for r in range(ndof):
                 bvec[r] = 0.0 if fixed[r] else cvec[r]
+            for k in range(nslip):
+                bvec[slip_b[k]] += fcol[k]
             band_solve(abf, ndof, hb, bvec, work.first)
             if nslip > 0:
                 _woodbury(abf, hb, work.first, slip_b, wbuf, bvec)

@@ -244,3 +244,21 @@ def test_load_control_tables_from_the_cli(tmp_path):
     result = CliRunner().invoke(main, ["plot", str(out)])
     assert result.exit_code == 0, result.output
     assert (out / "figures" / "creep.png").exists() and (out / "figures" / "stress-strain.png").exists()
+
+
+def test_load_control_with_coulomb_walls_carries_the_load_at_each_hold():
+    """Friction on the side walls (mu 0.3) and on the plate (mu 0.5): the sliding contacts' Coulomb
+    forces follow normal reactions that the plate moves, a column of the non-symmetric tangent
+    (docs/model.md, Load control). The solves converge (without that column the Newton solve of
+    this run stalled at a relative residual of 1.2e-4 with corrections of 1e-11), and at the end of
+    each hold the plate carries the load to the Newton tolerance."""
+    cfg = load_config(SMOKE, {
+        "output.snapshots_at": [], "loading.mode": "load", "loading.loads_N": [0.001, 0.002],
+        "loading.ramp_s": 0.01, "loading.hold_s": 0.05, "compaction.adaptive": True,
+        "compaction.dt_max_s": 0.01, "walls.side": "friction", "walls.side_friction": 0.3,
+        "walls.piston": "friction", "walls.piston_friction": 0.5,
+    })  # fmt: skip
+    res = compact(cfg, pack(cfg, np.random.default_rng(0)))
+    np.testing.assert_allclose(res.summary["held_piston_force_N"], [0.001, 0.002], rtol=1e-3)
+    steps = res.steps
+    assert steps.piston_shear_N.abs().max() > 0.0 and steps.left_wall_shear_N.abs().max() > 0.0

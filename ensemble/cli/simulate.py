@@ -111,4 +111,12 @@ def command(
         + (f", {run['rejected_steps']} steps refused for their error (adaptive, tolerance "
            f"{cfg.compaction.step_tolerance:g})" if cfg.compaction.adaptive else "")
     )
+    if "held_load_N" in run:
+        held = ", ".join(
+            f"{f:.4g} N: {d:.3%}" for f, d in zip(run["held_load_N"], run["held_compaction_degree"], strict=True)
+        )
+        click.echo(
+            f"  load control: compaction at the end of each hold {held} ({run['capped_steps']} steps "
+            f"with the plate at its speed limit, compaction.velocity_mm_s)"
+        )
     click.echo(f"tables in {out}/")

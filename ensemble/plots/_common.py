@@ -31,7 +31,10 @@ _BINDER_FACE = "#eadfc8"
 
 # Paper section 6 (Fig. 17c/d): maximum compaction reached in the tests, "approximately 3.5 %"
 # for PC0.25 and "approximately 6.0 %" for PC0.30; keyed by the scene names of configs/.
-MEASURED_MAX_COMPACTION = {"pervious-pc025": 0.035, "pervious-pc030": 0.060}
+MEASURED_MAX_COMPACTION = {
+    "pervious-pc025": 0.035, "pervious-pc030": 0.060,
+    "pervious-pc025-test": 0.035, "pervious-pc030-test": 0.060,  # the same tests under load control
+}
 
 # A point of k0 whose vertical pressure is below this fraction of the realization's largest is
 # before the piston loads the packing: k0 is then a ratio of round-off forces (1e-12 MPa in the
