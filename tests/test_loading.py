@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from scipy.integrate import solve_ivp
+from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
 from ensemble.cli import main
@@ -51,8 +51,9 @@ def _pair():
 def test_a_kelvin_voigt_pair_under_a_constant_force_creeps_as_its_law_says():
     """A step load F on the pair: the binder bar carries F, ``A(d) (E delta + eta delta') / S = F``
     (Eq. 11-13, S = 2 Rp, delta = S - d, A the effective binder area of the redistribution), so
-    ``delta' = (S F / A(S - delta) - E delta) / eta``: the implemented law's creep, integrated to
-    1e-11 by scipy (the closed form up to the quadrature of A). F is set so that the creep ends at
+    ``delta' = (S F / A(S - delta) - E delta) / eta``: the implemented law's creep, separable, with
+    the closed form ``t(delta) = int eta dx / (S F / A(S - x) - E x)`` (by quadrature, checked
+    against scipy's integration of the ODE to 1e-11, which gives delta(t)). F is set so that the creep ends at
     delta = 0.1 mm: ``A(S - 0.1) E 0.1 / S = F``.
 
     Bounds. The time stepping is backward Euler (the dashpot rate of Eq. 8 over the step), first
@@ -80,6 +81,10 @@ def test_a_kelvin_voigt_pair_under_a_constant_force_creeps_as_its_law_says():
     t = common.to_numpy()
     ode = solve_ivp(rhs, (0.0, t[-1]), [DELTA0], t_eval=t, rtol=1e-11, atol=1e-14, method="Radau")
     ref = ode.y[0] - DELTA0  # the plate's travel
+    # the reference against the separable ODE's closed form t(delta) = int eta / (S F / A - E x) dx
+    k = len(t) // 2
+    t_of_delta = quad(lambda x: 1.0 / rhs(0.0, [x])[0], DELTA0, ode.y[0][k], epsabs=0, epsrel=1e-12)[0]
+    assert t_of_delta == pytest.approx(t[k], rel=1e-7)
     amplitude = delta_inf - DELTA0
     err = {dt: np.abs(runs[dt].loc[common].to_numpy() - ref).max() / amplitude for dt in runs}
     assert 0.001 < err[5e-3] < 0.05  # a first-order scheme at tau/100: visibly not exact
