@@ -919,6 +919,7 @@ def run_steps(
     pax = walls.axis[pw]
     psg = walls.sign[pw]
     n_levels = loading.levels.shape[0]
+    seat_step = -1  # the step at which the plate was last put down on the packing
     loading.held[0] = 0
     off1 = 0.0
     while state.t[0] < schedule.t_end:
@@ -971,7 +972,6 @@ def run_steps(
             for a in range(dim):
                 x0[i, a] = pos[i, a]
         plate = load_on and state.relaxing[0] == 0  # in a rearrangement pass the plate is held
-        seated = False
         force = 0.0
         pl_pred = 0.0
         if plate:
@@ -988,9 +988,10 @@ def run_steps(
                 if step > 1:
                     sup[k, pax] = pw
                 loading.count[0] = 0  # the seat is no velocity to extrapolate
-                seated = True
+                seat_step = step
             pl_pred = _plate_prediction(loading, dt)
             off_new[pw] = off_old[pw] + pl_pred
+        seated = seat_step == step  # in this attempt or an earlier one of the same step
         cap_inc = loading.max_speed * dt  # the plate's largest inward increment of the step
         capped = plate and loading.capped[0] != 0
         switches = 0

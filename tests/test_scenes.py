@@ -45,7 +45,11 @@ def _few_steps(path, n_steps=4):
 
 
 # the section-4 box holds ~400 disks and the pervious ones ~160: still about a second each
-@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.stem)
+DRIVEN = [p for p in CONFIGS if load_config(p).loading.mode == "displacement"]
+LOADED = [p for p in CONFIGS if load_config(p).loading.mode == "load"]
+
+
+@pytest.mark.parametrize("path", DRIVEN, ids=lambda p: p.stem)
 def test_a_few_steps_run_clean(path):
     cfg = _few_steps(path)
     res = simulate_realization(cfg, seed=1)
@@ -59,6 +63,26 @@ def test_a_few_steps_run_clean(path):
     assert res.run["n_particles"] >= 2
     numeric = res.steps.select_dtypes("number").to_numpy()
     assert np.isfinite(numeric).all()
+
+
+@pytest.mark.parametrize("path", LOADED, ids=lambda p: p.stem)
+def test_the_first_steps_of_a_load_schedule_run_clean(path):
+    """A load-controlled scene (the section-6 tests) cut to its first weight, ramped over four steps
+    of dt_s and not held: four fixed steps, the plate carrying no more than the load."""
+    cfg = load_config(path)
+    dt = cfg.compaction.dt_s
+    first = {"loading.loads_kg": [cfg.loading.loads_kg[0]]} if cfg.loading.loads_kg else {
+        "loading.loads_N": [cfg.loading.loads_N[0]]}
+    cfg = apply_overrides(cfg, {**first, "loading.ramp_s": 4 * dt, "loading.hold_s": 0.0,
+                                "compaction.adaptive": False, "output.snapshots_at": [],
+                                "ensemble.realizations": 1})  # fmt: skip
+    res = simulate_realization(cfg, seed=1)
+    assert res.run["status"] == "ok", res.run["error"]
+    assert res.run["steps"] >= 4
+    steps = res.steps
+    assert np.isfinite(steps.select_dtypes("number").to_numpy()).all()
+    assert (steps.piston_force_N <= steps.applied_force_N * (1 + 1e-3) + 1e-9).all()
+    assert list(steps.event.iloc[[0, -1]]) == ["seated", "held"]
 
 
 # ---------------------------------------------------------------------------------------------
