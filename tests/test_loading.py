@@ -267,3 +267,11 @@ def test_load_control_with_coulomb_walls_carries_the_load_at_each_hold():
     np.testing.assert_allclose(res.summary["held_piston_force_N"], [0.001, 0.002], rtol=1e-3)
     steps = res.steps
     assert steps.piston_shear_N.abs().max() > 0.0 and steps.left_wall_shear_N.abs().max() > 0.0
+
+
+def test_the_study_refuses_load_control_naming_why():
+    """``ensemble study`` measures the error of displacement control's compaction-degree curves;
+    under load control its advice would not be about the held states: refused (exit 2)."""
+    result = CliRunner().invoke(main, ["study", str(SMOKE), "--set", "loading.mode=load",
+                                       "--set", "loading.loads_N=[0.001]"])  # fmt: skip
+    assert result.exit_code == 2 and "held states" in result.output

@@ -107,6 +107,12 @@ def command(
     tol_list = _floats(tolerances, "--tolerances") or []
     size_list = _ints(sizes, "--sizes")
     cfg = load(config, overrides, **{"ensemble.realizations": realizations})
+    if cfg.loading.mode == "load":
+        fail(
+            'loading.mode = "load": the study measures the error of the compaction-degree curves '
+            "of displacement control; under load control the results are the held states "
+            "(holds.parquet): compare those of two `ensemble run`s at different settings instead"
+        )
     out_dir = out if out is not None else Path("results") / f"{config.stem}-study"
     click.echo(f"{config} -> {out_dir}", err=True)
     try:
