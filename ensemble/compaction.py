@@ -231,7 +231,10 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         dz = 0.0
         ramp_t = float(cfg.loading.ramp_s / dt)
         hold_t = float(cfg.loading.hold_s / dt)
-        n_steps = int(math.ceil(len(levels) * (ramp_t + hold_t))) + 1  # the longest the holds may last
+        # the longest the schedule may last [ticks]: each load's ramp and hold, and one step past
+        # them (a hold ends at the end of a step, which may be dt_max_s long)
+        longest_step = float(c.dt_max_s / dt) if c.adaptive else 1.0
+        n_steps = int(math.ceil(len(levels) * (ramp_t + hold_t + longest_step))) + 1
     else:
         check_step_size(cfg, rp)
         n_steps, dz, dt = step_schedule(cfg)
@@ -454,6 +457,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         snapshots.append(_snapshot(pos, rc, rp, lat.bars, nb, s, degree))
                 continue
             if code == S.DONE:
+                if load_mode and len(held) < len(levels):  # pragma: no cover - a bug
+                    raise RuntimeError(f"the schedule ended after {len(held)} of {len(levels)} holds")
                 break
             if code == S.OVERLOADED:
                 raise failed(_overload_message(cfg, failure, state, walls, levels, loading, where))
