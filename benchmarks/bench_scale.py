@@ -12,7 +12,8 @@ warm). Prints per size: particles, us a step (stage-2 time ``compaction_wall_s``
 Newton corrections and factorisations a step, the half-bandwidth and peak memory; then the exponent
 of a least-squares fit of log(us a step) on log(particles), the ratio of the largest to the
 smallest box against (N_large / N_small)^1.2, and the cost split at the largest size
-(benchmarks/bench_compaction.py's unit costs times the run's counts).
+(benchmarks/bench_compaction.py's unit costs times the run's counts; the sparse factor's above
+``compaction.sparse_min_dof``).
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool) -> dict:
     }
     if split:
         u = unit_costs(cfg, packing.x_mm, packing.y_mm, packing.r_core_mm, packing.r_mm)
+        if 2 * len(packing) >= cfg.compaction.sparse_min_dof:  # the run factored sparse: time that
+            u["factor"], u["solve"] = sparse_costs(packing)
         parts = {
             "triangulation check": u["check"],
             "bar laws + assembly": s["assemblies"] / steps * u["assemble"],
@@ -76,6 +79,48 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool) -> dict:
         out["split_us"] = {k: v * 1e6 for k, v in parts.items()}
         out["half_band"] = int(u["hb"])
     return out
+
+
+def sparse_costs(packing) -> tuple[float, float]:
+    """Best-of-5 time [s] of one sparse factorisation (gather included) and one solve of the
+    packing's tangent (kernels.sparse, as kernels.stepper runs them above sparse_min_dof)."""
+    import time
+
+    from fill_orderings import tangent
+
+    from ensemble.lattice import triangulate
+    from kernels.solve import PIVOT_RTOL
+    from kernels.sparse import band_pattern, ldl_etree, ldl_factor, ldl_solve, nested_dissection
+
+    ab, hb, n = tangent(float(packing.width_mm))
+    tri = triangulate(packing.x_mm, packing.y_mm)
+    order = nested_dissection(packing.x_mm, packing.y_mm, tri.edge_i, tri.edge_j)
+    Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), 2, order)
+    nd = 2 * n
+    etree, lnz, iw = np.empty(nd, np.int64), np.empty(nd, np.int64), np.empty(3 * nd, np.int64)
+    nnz = ldl_etree(nd, Ap, Ai, etree, lnz, iw)
+    lp = np.zeros(nd + 1, np.int64)
+    lp[1:] = np.cumsum(lnz)
+    li, lx, d, dinv = np.empty(nnz, np.int64), np.empty(nnz), np.empty(nd), np.empty(nd)
+    bw, fw, x = np.empty(nd, np.bool_), np.empty(nd), np.ones(nd)
+
+    def fac():
+        ax = ab[br, bk]
+        ldl_factor(nd, Ap, Ai, ax, lp, li, lx, d, dinv, lnz, etree, iw, bw, fw, PIVOT_RTOL)
+
+    def sol():
+        ldl_solve(nd, lp, li, lx, dinv, x)
+
+    best = []
+    for f in (fac, sol):
+        f()
+        ts = []
+        for _ in range(5):
+            t = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t)
+        best.append(min(ts))
+    return best[0], best[1]
 
 
 def main() -> None:

@@ -28,6 +28,7 @@ from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
 from kernels.laws import BAR_NONE, bar_force, geometric_types
+from kernels.sparse import band_pattern, ldl_etree, nested_dissection
 
 __all__ = [
     "CompactionResult",
@@ -178,7 +179,7 @@ class _Lattice:
     """One triangulation with what the kernel keeps per triangulation: its bars, its linear system
     and the Newton predictor's history of the steps computed with it."""
 
-    def __init__(self, n: int, tri: Triangulation):
+    def __init__(self, n: int, tri: Triangulation, pos: np.ndarray, sparse_min_dof: int):
         ne = max(1, len(tri.edge_i))
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
@@ -188,7 +189,10 @@ class _Lattice:
         )  # fmt: skip
         self.tri = tri
         self.bars = R.new_bars(len(tri.edge_i))
-        self.work = R.new_work(DIM * n, tri.hb)
+        sparse = None
+        if DIM * n >= sparse_min_dof and len(tri.edge_i):
+            sparse = _sparse_structure(tri, pos, n)
+        self.work = R.new_work(DIM * n, tri.hb, sparse)
         # the Newton predictor's history of free increments computed with this triangulation
         # (kernels.stepper._predict), and the last step it was updated at
         self.predictor = R.new_predictor(S.N_PRED_HISTORY, n, DIM)
@@ -199,6 +203,17 @@ class _Lattice:
         if self.last_step < 0 or step - self.last_step > PRED_MEMORY:
             for mine, theirs in zip(self.predictor, other.predictor, strict=True):
                 mine[:] = theirs
+
+
+def _sparse_structure(tri: Triangulation, pos: np.ndarray, n: int) -> tuple:
+    """The sparse factor's order and symbolic structure for one triangulation (kernels.sparse)."""
+    order = nested_dissection(pos[:, 0], pos[:, 1], tri.edge_i, tri.edge_j)
+    Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), DIM, order)
+    ndof = DIM * n
+    etree = np.empty(ndof, np.int64)
+    Lnz = np.empty(ndof, np.int64)
+    ldl_etree(ndof, Ap, Ai, etree, Lnz, np.empty(ndof, np.int64))
+    return Ap, Ai, br, bk, q, etree, Lnz
 
 
 def compact(cfg: Config, packing: Packing, progress: bool = False) -> CompactionResult:
@@ -313,7 +328,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []
     tri = triangulate(pos[:, 0], pos[:, 1])
-    lat = _Lattice(n, tri)
+    lat = _Lattice(n, tri, pos, int(c.sparse_min_dof))
     recent = [] if tri.always_rebuild else [lat]
     switches = 0
     state.rebuilt[0] = 1
@@ -440,7 +455,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         break
                 else:
                     tri = triangulate(pos[:, 0], pos[:, 1])
-                    lat = _Lattice(n, tri)
+                    lat = _Lattice(n, tri, pos, int(c.sparse_min_dof))
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:
                         recent.insert(0, lat)

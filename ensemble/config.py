@@ -145,6 +145,9 @@ class CompactionConfig:
     adaptive: bool = False
     step_tolerance: float = 1e-3
     dt_max_s: float = 1e-3
+    # from this many degrees of freedom (2 a particle) the tangent is factored as a sparse L D L^T in
+    # a nested-dissection order instead of the band (kernels.sparse; docs/performance.md, Scale)
+    sparse_min_dof: int = 2000
 
 
 # the contact laws a wall may follow along its plane (kernels.records.WALL_LAWS)
@@ -268,6 +271,7 @@ _NON_NEGATIVE = {
     "output.snapshot_every",
     "compaction.min_bracing",
     "compaction.gravity_ramp_s",
+    "compaction.sparse_min_dof",
     "walls.side_friction",
     "walls.floor_friction",
     "walls.piston_friction",
@@ -291,6 +295,7 @@ _OMITTED_AT_DEFAULT = {
     ("compaction", "adaptive"): False,
     ("compaction", "step_tolerance"): 1e-3,
     ("compaction", "dt_max_s"): 1e-3,
+    ("compaction", "sparse_min_dof"): 2000,  # the band below it: the factor of every run before
     # smooth walls are the walls of every run before the wall laws
     ("walls", "side"): "smooth",
     ("walls", "floor"): "smooth",

@@ -152,6 +152,26 @@ class Work(NamedTuple):
     fixed_f: np.ndarray  # (ndof,) bool: the ones the factor was made with
     has_factor: np.ndarray  # (1,) bool: the factor buffer holds a factor
     swapped: np.ndarray  # (1,) bool: ab and abf exchanged roles (the factor is in ab)
+    # the sparse L D L^T of large lattices (kernels.sparse; sp_on false: the band factor in abf)
+    sp_on: bool
+    sp_Ap: np.ndarray  # (ndof + 1,) the upper triangle's pattern in the sparse order (CSC)
+    sp_Ai: np.ndarray
+    sp_br: np.ndarray  # each entry's place in the band: ab[sp_br, sp_bk]
+    sp_bk: np.ndarray
+    sp_q: np.ndarray  # (ndof,) band row -> sparse row
+    sp_qi: np.ndarray  # (ndof,) sparse row -> band row
+    sp_Ax: np.ndarray
+    sp_Lp: np.ndarray
+    sp_Li: np.ndarray
+    sp_Lx: np.ndarray
+    sp_D: np.ndarray
+    sp_Dinv: np.ndarray
+    sp_Lnz: np.ndarray
+    sp_etree: np.ndarray
+    sp_iw: np.ndarray  # (3 ndof,) int work
+    sp_bw: np.ndarray  # (ndof,) bool work
+    sp_fw: np.ndarray  # (ndof,) float work
+    sp_x: np.ndarray  # (ndof,) a right side in the sparse order
 
 
 class Predictor(NamedTuple):
@@ -315,7 +335,27 @@ def new_bars(n_edges: int) -> Bars:
     )
 
 
-def new_work(ndof: int, hb: int) -> Work:
+def new_work(ndof: int, hb: int, sparse=None) -> Work:
+    """The linear system's buffers; ``sparse``: ``(Ap, Ai, br, bk, q, etree, Lnz)`` of
+    kernels.sparse for a large lattice (None: the band factor)."""
+    i1 = np.zeros(1, np.int64)
+    f1 = np.zeros(1)
+    if sparse is None:
+        sp = dict(sp_on=False, sp_Ap=i1, sp_Ai=i1, sp_br=i1, sp_bk=i1, sp_q=i1, sp_qi=i1, sp_Ax=f1,
+                  sp_Lp=i1, sp_Li=i1, sp_Lx=f1, sp_D=f1, sp_Dinv=f1, sp_Lnz=i1, sp_etree=i1,
+                  sp_iw=i1, sp_bw=np.zeros(1, np.bool_), sp_fw=f1, sp_x=f1)  # fmt: skip
+    else:
+        Ap, Ai, br, bk, q, etree, Lnz = sparse
+        qi = np.empty_like(q)
+        qi[q] = np.arange(ndof)
+        Lp = np.zeros(ndof + 1, np.int64)
+        Lp[1:] = np.cumsum(Lnz)
+        nnz = max(int(Lp[-1]), 1)
+        sp = dict(sp_on=True, sp_Ap=Ap, sp_Ai=Ai, sp_br=br, sp_bk=bk, sp_q=q, sp_qi=qi,
+                  sp_Ax=np.zeros(len(Ai)), sp_Lp=Lp, sp_Li=np.zeros(nnz, np.int64),
+                  sp_Lx=np.zeros(nnz), sp_D=np.zeros(ndof), sp_Dinv=np.zeros(ndof), sp_Lnz=Lnz,
+                  sp_etree=etree, sp_iw=np.zeros(3 * ndof, np.int64),
+                  sp_bw=np.zeros(ndof, np.bool_), sp_fw=np.zeros(ndof), sp_x=np.zeros(ndof))  # fmt: skip
     return Work(
         ab=np.zeros((ndof, hb + 1)),
         abf=np.empty((ndof, hb + 1)),
@@ -326,6 +366,7 @@ def new_work(ndof: int, hb: int) -> Work:
         fixed_f=np.zeros(ndof, np.bool_),
         has_factor=np.zeros(1, np.bool_),
         swapped=np.zeros(1, np.bool_),
+        **sp,
     )
 
 

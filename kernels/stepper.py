@@ -23,6 +23,7 @@ from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import FRICTION, NO_WALL, Materials
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
+from kernels.sparse import ldl_factor, ldl_solve
 from kernels.verification import (
     assign_supports,
     box_bounds,
@@ -209,7 +210,35 @@ def _predict(h, wts, i, a, kind):
 
 
 @njit(cache=True)
-def _woodbury(abf, hb, first, rows, wbuf, x):
+def _factor(work, abf, ndof, hb, dim):
+    """Factor the constrained tangent in ``abf``: in place in the band, or (``work.sp_on``) as the
+    sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band order."""
+    if not work.sp_on:
+        return band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
+    for s in range(work.sp_Ai.shape[0]):
+        work.sp_Ax[s] = abf[work.sp_br[s], work.sp_bk[s]]
+    bad = ldl_factor(ndof, work.sp_Ap, work.sp_Ai, work.sp_Ax, work.sp_Lp, work.sp_Li, work.sp_Lx,
+                     work.sp_D, work.sp_Dinv, work.sp_Lnz, work.sp_etree, work.sp_iw, work.sp_bw,
+                     work.sp_fw, PIVOT_RTOL)  # fmt: skip
+    return -1 if bad < 0 else work.sp_qi[bad]
+
+
+@njit(cache=True)
+def _solve(work, abf, ndof, hb, x):
+    """``x = K^-1 x`` with the factor at hand (:func:`_factor`), in the band order."""
+    if not work.sp_on:
+        band_solve(abf, ndof, hb, x, work.first)
+        return
+    y = work.sp_x
+    for r in range(ndof):
+        y[work.sp_q[r]] = x[r]
+    ldl_solve(ndof, work.sp_Lp, work.sp_Li, work.sp_Lx, work.sp_Dinv, y)
+    for r in range(ndof):
+        x[r] = y[work.sp_q[r]]
+
+
+@njit(cache=True)
+def _woodbury(work, abf, hb, rows, wbuf, x):
     """``x = (K + U V^T)^-1 g`` from ``x = K^-1 g``: ``U`` the unit columns ``rows``, ``V^T`` the
     first m rows of ``wbuf`` (m x ndof, flat), ``abf`` the factor of ``K``
     (Sherman-Morrison-Woodbury); the rest of ``wbuf`` is work space."""
@@ -224,7 +253,7 @@ def _woodbury(abf, hb, first, rows, wbuf, x):
         for j in range(ndof):
             z[j] = 0.0
         z[rows[k]] = 1.0
-        band_solve(abf, ndof, hb, z, first)
+        _solve(work, abf, ndof, hb, z)
     for k in range(m):
         s = 0.0
         for j in range(ndof):
@@ -571,7 +600,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             constrain(ab, hb, g, fixed)
             ab, abf = abf, ab
             work.swapped[0] = not work.swapped[0]
-            bad = band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
+            bad = _factor(work, abf, ndof, hb, dim)
             state.factorisations[0] += 1
             if bad >= 0:
                 work.has_factor[0] = False
@@ -582,18 +611,18 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 fixed_f[r] = fixed[r]
         for r in range(ndof):
             du[r] = 0.0 if fixed[r] else g[r]
-        band_solve(abf, ndof, hb, du, work.first)
+        _solve(work, abf, ndof, hb, du)
         if nslip > 0:
-            _woodbury(abf, hb, work.first, slip_b, wbuf, du)
+            _woodbury(work, abf, hb, slip_b, wbuf, du)
         dn = 0.0
         if plate:
             for r in range(ndof):
                 bvec[r] = 0.0 if fixed[r] else cvec[r]
             for k in range(nslip):
                 bvec[slip_b[k]] += fcol[k]
-            band_solve(abf, ndof, hb, bvec, work.first)
+            _solve(work, abf, ndof, hb, bvec)
             if nslip > 0:
-                _woodbury(abf, hb, work.first, slip_b, wbuf, bvec)
+                _woodbury(work, abf, hb, slip_b, wbuf, bvec)
             ca = 0.0
             cb = 0.0
             for r in range(ndof):

@@ -1,0 +1,214 @@
+"""Sparse LDL^T factorisation of the lattice tangent for large boxes (docs/performance.md, Scale).
+
+The banded profile Cholesky of :mod:`kernels.solve` costs ``n hb^2`` with a half-band ``hb`` that
+grows as ``sqrt(n)`` on a 2D lattice: ``n^2``. Above ``SPARSE_MIN_DOF`` degrees of freedom the
+tangent is factored instead in a fill-reducing order (nested dissection of the lattice, computed
+at each rebuild of the triangulation: :func:`nested_dissection`), as ``K = L D L^T`` with the
+up-looking algorithm of QDLDL (Stellato, Banjac, Goulart, Bemporad and Boyd, OSQP, Math. Prog.
+Comp. 12, 2020, and github.com/osqp/qdldl), whose symbolic step is the elimination tree of Liu
+(SIAM J. Matrix Anal. Appl. 11, 1990; Davis, Direct Methods for Sparse Linear Systems, SIAM 2006,
+ch. 4). The matrix is still assembled into the band (the rest of the solve reads it there); its
+upper triangle is gathered into the sparse order before each factorisation.
+
+The pivot test is the band factor's: a pivot ``D[k]`` below ``PIVOT_RTOL`` of its row's diagonal
+marks a mechanism (kernels.solve).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# degrees of freedom from which the sparse factor replaces the band (measured crossover of the factor
+# time, benchmarks/fill_orderings.py: the band wins at 270, ties near 1,000, loses 6 x at 16,800)
+SPARSE_MIN_DOF = 2000
+
+# nested dissection: a part this small is ordered as it is (the band order within it)
+ND_LEAF = 32
+
+
+def nested_dissection(x: np.ndarray, y: np.ndarray, edge_i: np.ndarray, edge_j: np.ndarray,
+                      leaf: int = ND_LEAF) -> np.ndarray:  # fmt: skip
+    """A fill-reducing order of the particles of a planar lattice: geometric nested dissection.
+
+    The particles are split at the median of their longer extent; the separator is the particles of
+    the upper half that have a lattice edge to the lower half; the two halves less the separator are
+    ordered first (recursively), the separator last (George, SIAM J. Numer. Anal. 10, 1973, for
+    grids). Returns ``order``: ``order[k]`` is the particle in position ``k``.
+    """
+    n = len(x)
+    nbr_ptr = np.zeros(n + 1, np.int64)
+    np.add.at(nbr_ptr, edge_i + 1, 1)
+    np.add.at(nbr_ptr, edge_j + 1, 1)
+    nbr_ptr = np.cumsum(nbr_ptr)
+    nbr = np.empty(nbr_ptr[-1], np.int64)
+    fill = nbr_ptr[:-1].copy()
+    for a, b in ((edge_i, edge_j), (edge_j, edge_i)):
+        for k in range(len(a)):
+            nbr[fill[a[k]]] = b[k]
+            fill[a[k]] += 1
+    side = np.zeros(n, np.int8)
+    out: list[np.ndarray] = []
+    stack = [(np.arange(n), False)]
+    while stack:
+        idx, is_sep = stack.pop()
+        if is_sep or len(idx) <= leaf:
+            out.append(idx)
+            continue
+        px, py = x[idx], y[idx]
+        coord = px if np.ptp(px) >= np.ptp(py) else py
+        med = np.median(coord)
+        low = idx[coord < med]
+        high = idx[coord >= med]
+        if len(low) == 0 or len(high) == 0:
+            out.append(idx)
+            continue
+        side[low] = 1
+        side[high] = 2
+        sep = np.array([i for i in high if np.any(side[nbr[nbr_ptr[i]:nbr_ptr[i + 1]]] == 1)], np.int64)
+        side[idx] = 0
+        rest = np.setdiff1d(high, sep, assume_unique=True) if len(sep) else high
+        # popped in reverse: the low half first, then the high half, then the separator
+        stack.append((sep, True))
+        stack.append((rest, False))
+        stack.append((low, False))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+@njit(cache=True)
+def ldl_etree(n, Ap, Ai, etree, Lnz, work):
+    """Elimination tree and column counts of ``L`` for the upper triangle ``(Ap, Ai)`` (CSC,
+    diagonal included); returns the entries of ``L`` below the diagonal (QDLDL_etree)."""
+    for i in range(n):
+        work[i] = 0
+        Lnz[i] = 0
+        etree[i] = -1
+    for j in range(n):
+        work[j] = j
+        for p in range(Ap[j], Ap[j + 1]):
+            i = Ai[p]
+            while work[i] != j:
+                if etree[i] == -1:
+                    etree[i] = j
+                Lnz[i] += 1
+                work[i] = j
+                i = etree[i]
+    total = 0
+    for i in range(n):
+        total += Lnz[i]
+    return total
+
+
+@njit(cache=True)
+def ldl_factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iwork, bwork, fwork, rtol):
+    """``A = L D L^T`` of the upper triangle ``(Ap, Ai, Ax)`` (QDLDL_factor, up-looking).
+
+    ``Lp`` must hold the column pointers from :func:`ldl_etree`'s counts. Returns -1, or the first
+    index whose pivot is below ``rtol`` times its diagonal (or not positive): a mechanism.
+    """
+    y_idx = iwork[:n]
+    elim = iwork[n : 2 * n]
+    nxt = iwork[2 * n : 3 * n]
+    for i in range(n):
+        bwork[i] = False
+        fwork[i] = 0.0
+        D[i] = 0.0
+        nxt[i] = Lp[i]
+    for k in range(n):
+        nnz_y = 0
+        akk = 0.0
+        for p in range(Ap[k], Ap[k + 1]):
+            b = Ai[p]
+            if b == k:
+                akk = Ax[p]
+                D[k] = akk
+                continue
+            fwork[b] = Ax[p]
+            nx = b
+            if not bwork[nx]:
+                bwork[nx] = True
+                elim[0] = nx
+                ne = 1
+                nx = etree[b]
+                while nx != -1 and nx < k:
+                    if bwork[nx]:
+                        break
+                    bwork[nx] = True
+                    elim[ne] = nx
+                    ne += 1
+                    nx = etree[nx]
+                while ne > 0:
+                    ne -= 1
+                    y_idx[nnz_y] = elim[ne]
+                    nnz_y += 1
+        for q in range(nnz_y - 1, -1, -1):
+            c = y_idx[q]
+            stop = nxt[c]
+            yc = fwork[c]
+            for j in range(Lp[c], stop):
+                fwork[Li[j]] -= Lx[j] * yc
+            Li[stop] = k
+            Lx[stop] = yc * Dinv[c]
+            D[k] -= yc * Lx[stop]
+            nxt[c] += 1
+            fwork[c] = 0.0
+            bwork[c] = False
+        if not D[k] > rtol * abs(akk):
+            return k
+        Dinv[k] = 1.0 / D[k]
+    return -1
+
+
+@njit(cache=True)
+def ldl_solve(n, Lp, Li, Lx, Dinv, x):
+    """``x = (L D L^T)^-1 x`` in place."""
+    for i in range(n):
+        xi = x[i]
+        for j in range(Lp[i], Lp[i + 1]):
+            x[Li[j]] -= Lx[j] * xi
+    for i in range(n):
+        x[i] *= Dinv[i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for j in range(Lp[i], Lp[i + 1]):
+            s -= Lx[j] * x[Li[j]]
+        x[i] = s
+
+
+def band_pattern(edge_i, edge_j, perm, hb, dim, order):
+    """The upper-triangle CSC pattern, in the sparse order, of the band matrix's non-zeros, and where
+    each entry sits in the band.
+
+    Particle ``i`` owns the band rows ``dim perm[i] + a``; ``order`` (nested dissection) puts
+    particle ``order[k]`` at sparse rows ``dim k + a``. Returns ``Ap, Ai, br, bk, q``: for entry
+    ``s``, ``A[Ai[s], col] = ab[br[s], bk[s]]`` (``bk = hb - (br - c)``, the band's layout, c the
+    band column); ``q[r]`` is the sparse row of band row ``r``.
+    """
+    n = len(perm)
+    pos = np.empty(n, np.int64)
+    pos[order] = np.arange(n)
+    q = np.empty(dim * n, np.int64)
+    for i in range(n):
+        for a in range(dim):
+            q[dim * perm[i] + a] = dim * pos[i] + a
+    # particle pairs: each particle with itself and its lattice neighbours
+    pi = np.concatenate([np.arange(n), edge_i, edge_j])
+    pj = np.concatenate([np.arange(n), edge_j, edge_i])
+    a_ = np.repeat(np.arange(dim), dim)
+    b_ = np.tile(np.arange(dim), dim)
+    rb = (dim * perm[pi])[:, None] + a_[None, :]  # band rows and columns of every block entry
+    cb = (dim * perm[pj])[:, None] + b_[None, :]
+    rb, cb = rb.ravel(), cb.ravel()
+    keep = rb >= cb  # the lower band holds row >= column
+    rb, cb = rb[keep], cb[keep]
+    rs, cs = q[rb], q[cb]
+    row = np.minimum(rs, cs)  # upper triangle in the sparse order
+    col = np.maximum(rs, cs)
+    key = np.unique(col * (dim * n) + row, return_index=True)[1]
+    row, col, rb, cb = row[key], col[key], rb[key], cb[key]
+    order_s = np.lexsort((row, col))
+    row, col, rb, cb = row[order_s], col[order_s], rb[order_s], cb[order_s]
+    Ap = np.zeros(dim * n + 1, np.int64)
+    np.add.at(Ap, col + 1, 1)
+    Ap = np.cumsum(Ap)
+    return Ap, row.astype(np.int64), rb.astype(np.int64), (hb - (rb - cb)).astype(np.int64), q

@@ -1,0 +1,142 @@
+"""The sparse L D L^T of large lattices (kernels.sparse; docs/performance.md, Scale) against numpy
+and scipy on lattice matrices, the stiff contrasts of docs/robustness.md included, and the band
+factor's answers in a compaction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from ensemble.compaction import compact
+from ensemble.config import load_config
+from ensemble.lattice import triangulate
+from ensemble.packing import pack
+from kernels.solve import PIVOT_RTOL
+from kernels.sparse import band_pattern, ldl_etree, ldl_factor, ldl_solve, nested_dissection
+
+SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
+
+
+def _lattice_matrix(n_side=9, contrast=1.0, seed=0):
+    """A jittered grid of disks, its Delaunay lattice, and a band SPD matrix of its pattern:
+    2 x 2 blocks ``k n n^T + kv I`` per edge (n the edge direction, kv = 1e-3) and a spring of kv
+    on every diagonal, the edge stiffnesses spread log-uniformly over ``contrast`` (core : virtual)."""
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(n_side, dtype=float), np.arange(n_side, dtype=float))
+    x = gx.ravel() + 0.2 * rng.standard_normal(gx.size)
+    y = gy.ravel() + 0.2 * rng.standard_normal(gx.size)
+    tri = triangulate(x, y)
+    n = len(x)
+    hb = int(tri.hb)
+    ab = np.zeros((2 * n, hb + 1))
+    k = np.exp(rng.uniform(0.0, np.log(contrast), len(tri.edge_i))) if contrast > 1 else np.ones(len(tri.edge_i))
+    for e, (i, j) in enumerate(zip(tri.edge_i, tri.edge_j, strict=True)):
+        d = np.array([x[j] - x[i], y[j] - y[i]])
+        d /= np.linalg.norm(d)
+        blk = k[e] * np.outer(d, d) + 1e-3 * np.eye(2)  # the virtual bars' kv, every direction
+        pi, pj = 2 * tri.perm[i], 2 * tri.perm[j]
+        for a in range(2):
+            for b in range(2):
+                for r, c, v in ((pi + a, pi + b, blk[a, b]), (pj + a, pj + b, blk[a, b]),
+                                (pi + a, pj + b, -blk[a, b]), (pj + a, pi + b, -blk[a, b])):  # fmt: skip
+                    if r >= c:
+                        ab[r, hb - (r - c)] += v
+    ab[:, hb] += 1e-3  # supports' springs: no rigid-body mode (the walls hold the packing)
+    return x, y, tri, ab, hb
+
+
+def _factor(x, y, tri, ab, hb):
+    order = nested_dissection(x, y, tri.edge_i, tri.edge_j, leaf=8)
+    Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, hb, 2, order)
+    nd = ab.shape[0]
+    etree = np.empty(nd, np.int64)
+    Lnz = np.empty(nd, np.int64)
+    iw = np.empty(3 * nd, np.int64)
+    nnz = ldl_etree(nd, Ap, Ai, etree, Lnz, iw)
+    Lp = np.zeros(nd + 1, np.int64)
+    Lp[1:] = np.cumsum(Lnz)
+    Li = np.empty(max(nnz, 1), np.int64)
+    Lx = np.empty(max(nnz, 1))
+    D = np.empty(nd)
+    Dinv = np.empty(nd)
+    Ax = ab[br, bk]
+    bad = ldl_factor(nd, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iw, np.empty(nd, np.bool_),
+                     np.empty(nd), PIVOT_RTOL)  # fmt: skip
+    return bad, (Lp, Li, Lx, Dinv), q, (Ap, Ai, Ax)
+
+
+def _dense(ab, hb):
+    nd = ab.shape[0]
+    K = np.zeros((nd, nd))
+    for r in range(nd):
+        for c in range(max(0, r - hb), r + 1):
+            K[r, c] = K[c, r] = ab[r, hb - (r - c)]
+    return K
+
+
+def test_nested_dissection_is_a_permutation_and_cuts_the_fill():
+    """Every particle once; on a 30 x 30 grid lattice the factor holds fewer entries than the band
+    profile (a minimum on planar lattices is n log n against the band's n^1.5)."""
+    x, y, tri, ab, hb = _lattice_matrix(30)
+    order = nested_dissection(x, y, tri.edge_i, tri.edge_j)
+    assert np.array_equal(np.sort(order), np.arange(len(x)))
+    bad, (Lp, *_), _, _ = _factor(x, y, tri, ab, hb)
+    assert bad == -1
+    assert Lp[-1] < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
+
+
+@pytest.mark.parametrize("contrast", [1.0, 1e9, 1e12])
+def test_the_sparse_factor_solves_lattice_matrices_as_scipy_does(contrast):
+    """K x = b with edge stiffnesses spread over 1, 1e9 and 1e12 (core : virtual,
+    docs/robustness.md), against scipy's sparse LU. Bounds: the normwise backward error
+    ``|K x - b| / (|K| |x| + |b|)`` below 1e-14 (a backward-stable factor gives a few eps; measured
+    1e-16, 4e-17, 2e-17, scipy's 7e-17, 5e-17, 4e-17); and the two solutions within eps times the
+    condition number of K (7e3, 2e12, 2e15 here: the forward error no solver can beat; measured
+    1e-13, 9e-6, 2e-3) with a factor 100 of room."""
+    x, y, tri, ab, hb = _lattice_matrix(9, contrast)
+    bad, (Lp, Li, Lx, Dinv), q, _ = _factor(x, y, tri, ab, hb)
+    assert bad == -1
+    K = _dense(ab, hb)
+    b = np.random.default_rng(1).standard_normal(K.shape[0])
+    xs = np.empty_like(b)
+    xs[q] = b
+    ldl_solve(len(b), Lp, Li, Lx, Dinv, xs)
+    mine = xs[q]
+    ref = sla.spsolve(sp.csc_matrix(K), b)
+    norm_k = np.linalg.norm(K, 2)
+    for sol in (mine, ref):
+        assert np.linalg.norm(K @ sol - b) / (norm_k * np.linalg.norm(sol) + np.linalg.norm(b)) < 1e-14
+    cond = np.linalg.cond(K)
+    assert np.linalg.norm(mine - ref) / np.linalg.norm(ref) < 100 * np.finfo(float).eps * cond
+
+
+def test_a_mechanism_is_reported_as_the_band_factor_does():
+    """A degree of freedom with no stiffness (an isolated particle's x): the factor stops at it."""
+    x, y, tri, ab, hb = _lattice_matrix(6)
+    i = 17  # remove every stiffness of particle 17's x
+    r = 2 * tri.perm[i]
+    for c in range(max(0, r - hb), r + 1):
+        ab[r, hb - (r - c)] = 0.0
+    for rr in range(r, min(ab.shape[0], r + hb + 1)):
+        ab[rr, hb - (rr - r)] = 0.0
+    bad, _, q, _ = _factor(x, y, tri, ab, hb)
+    assert bad == q[r]
+
+
+def test_a_compaction_with_the_sparse_factor_gives_the_band_factor_s_results():
+    """The smoke scene with the sparse factor forced (``compaction.sparse_min_dof = 0``) against
+    the band: the same steps, Newton iterations and forces to the factors' round-off (measured:
+    the last piston force 0.0614803569016940 against ...1695 N; bound 1e-9 relative)."""
+    out = []
+    for over in ({}, {"compaction.sparse_min_dof": 0}):
+        cfg = load_config(SMOKE, {"output.snapshots_at": [], **over})
+        out.append(compact(cfg, pack(cfg, np.random.default_rng(0))))
+    band, sparse = (r.steps for r in out)
+    assert len(band) == len(sparse)
+    assert (band.newton_iterations.to_numpy() == sparse.newton_iterations.to_numpy()).all()
+    np.testing.assert_allclose(sparse.top_reaction_N, band.top_reaction_N, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(sparse.frac_binder, band.frac_binder, rtol=0, atol=0)
