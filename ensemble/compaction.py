@@ -28,7 +28,7 @@ from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
 from kernels.laws import BAR_NONE, bar_force, geometric_types
-from kernels.sparse import band_pattern, ldl_etree, nested_dissection
+from kernels.sparse import SPARSE_MIN_DOF, band_pattern, ldl_etree, nested_dissection
 
 __all__ = [
     "CompactionResult",
@@ -179,7 +179,8 @@ class _Lattice:
     """One triangulation with what the kernel keeps per triangulation: its bars, its linear system
     and the Newton predictor's history of the steps computed with it."""
 
-    def __init__(self, n: int, tri: Triangulation, pos: np.ndarray, sparse_min_dof: int):
+    def __init__(self, n: int, tri: Triangulation, pos: np.ndarray | None = None,
+                 sparse_min_dof: int = SPARSE_MIN_DOF):  # fmt: skip
         ne = max(1, len(tri.edge_i))
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
@@ -190,7 +191,7 @@ class _Lattice:
         self.tri = tri
         self.bars = R.new_bars(len(tri.edge_i))
         sparse = None
-        if DIM * n >= sparse_min_dof and len(tri.edge_i):
+        if pos is not None and DIM * n >= sparse_min_dof and len(tri.edge_i):
             sparse = _sparse_structure(tri, pos, n)
         self.work = R.new_work(DIM * n, tri.hb, sparse)
         # the Newton predictor's history of free increments computed with this triangulation
