@@ -33,7 +33,7 @@ ROOT = HERE.parent
 TARGET_EXPONENT = 1.2
 
 
-def one(width: float, seed: int, dt: float, travel: float, split: bool) -> dict:
+def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_min_dof=None) -> dict:
     """Pack and compact one box; the figures of the run (in this process)."""
     sys.path.insert(0, str(HERE))
     from bench_compaction import unit_costs
@@ -46,6 +46,8 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool) -> dict:
 
     over = {"scene.width_mm": width, "scene.height_mm": width, "compaction.dt_s": dt,
             "compaction.displacement_mm": travel, "output.snapshots_at": []}  # fmt: skip
+    if sparse_min_dof is not None:
+        over["compaction.sparse_min_dof"] = sparse_min_dof
     cfg = load_config(ROOT / "configs" / "paper-section4.toml", over)
     # warm the JIT cache (compile or load) on the smallest box, outside the timing
     warm = load_config(ROOT / "configs" / "paper-section4.toml", {**over, "scene.width_mm": 30.0,
@@ -90,11 +92,11 @@ def sparse_costs(packing) -> tuple[float, float]:
 
     from ensemble.lattice import triangulate
     from kernels.solve import PIVOT_RTOL
-    from kernels.sparse import band_pattern, ldl_etree, ldl_factor, ldl_solve, nested_dissection
+    from kernels.sparse import band_pattern, ldl_etree, ldl_factor, ldl_solve, minimum_degree
 
     ab, hb, n = tangent(float(packing.width_mm))
     tri = triangulate(packing.x_mm, packing.y_mm)
-    order = nested_dissection(packing.x_mm, packing.y_mm, tri.edge_i, tri.edge_j)
+    order = minimum_degree(len(packing.x_mm), tri.edge_i, tri.edge_j)
     Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), 2, order)
     nd = 2 * n
     etree, lnz, iw = np.empty(nd, np.int64), np.empty(nd, np.int64), np.empty(3 * nd, np.int64)
@@ -129,16 +131,20 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--dt", type=float, default=1e-3)
     ap.add_argument("--travel", type=float, default=0.5, help="piston travel [mm]")
+    ap.add_argument("--sparse-min-dof", type=int, default=None,
+                    help="compaction.sparse_min_dof (default the config's; a large value: the band)")  # fmt: skip
     ap.add_argument("--one", type=float, help=argparse.SUPPRESS)  # internal: one size, JSON out
     ap.add_argument("--split", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        print(json.dumps(one(args.one, args.seed, args.dt, args.travel, args.split)))
+        print(json.dumps(one(args.one, args.seed, args.dt, args.travel, args.split, args.sparse_min_dof)))
         return
     rows = []
     for k, w in enumerate(args.widths):
         cmd = [sys.executable, __file__, "--one", str(w), "--seed", str(args.seed), "--dt", str(args.dt),
                "--travel", str(args.travel)] + (["--split"] if k == len(args.widths) - 1 else [])  # fmt: skip
+        if args.sparse_min_dof is not None:
+            cmd += ["--sparse-min-dof", str(args.sparse_min_dof)]
         done = subprocess.run(cmd, capture_output=True, text=True, check=True)
         row = json.loads(done.stdout.strip().splitlines()[-1])
         rows.append(row)

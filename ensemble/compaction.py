@@ -28,7 +28,7 @@ from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
 from kernels.laws import BAR_NONE, bar_force, geometric_types
-from kernels.sparse import SPARSE_MIN_DOF, band_pattern, ldl_etree, nested_dissection
+from kernels.sparse import SPARSE_MIN_DOF, band_pattern, ldl_etree, minimum_degree
 
 __all__ = [
     "CompactionResult",
@@ -208,7 +208,7 @@ class _Lattice:
 
 def _sparse_structure(tri: Triangulation, pos: np.ndarray, n: int) -> tuple:
     """The sparse factor's order and symbolic structure for one triangulation (kernels.sparse)."""
-    order = nested_dissection(pos[:, 0], pos[:, 1], tri.edge_i, tri.edge_j)
+    order = minimum_degree(n, tri.edge_i, tri.edge_j)
     Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), DIM, order)
     ndof = DIM * n
     etree = np.empty(ndof, np.int64)

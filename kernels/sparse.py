@@ -2,8 +2,8 @@
 
 The banded profile Cholesky of :mod:`kernels.solve` costs ``n hb^2`` with a half-band ``hb`` that
 grows as ``sqrt(n)`` on a 2D lattice: ``n^2``. Above ``SPARSE_MIN_DOF`` degrees of freedom the
-tangent is factored instead in a fill-reducing order (nested dissection of the lattice, computed
-at each rebuild of the triangulation: :func:`nested_dissection`), as ``K = L D L^T`` with the
+tangent is factored instead in a fill-reducing order (minimum degree on the lattice graph, computed
+at each rebuild of the triangulation: :func:`minimum_degree`), as ``K = L D L^T`` with the
 up-looking algorithm of QDLDL (Stellato, Banjac, Goulart, Bemporad and Boyd, OSQP, Math. Prog.
 Comp. 12, 2020, and github.com/osqp/qdldl), whose symbolic step is the elimination tree of Liu
 (SIAM J. Matrix Anal. Appl. 11, 1990; Davis, Direct Methods for Sparse Linear Systems, SIAM 2006,
@@ -23,56 +23,26 @@ from numba import njit
 # time, benchmarks/fill_orderings.py: the band wins at 270, ties near 1,000, loses 6 x at 16,800)
 SPARSE_MIN_DOF = 2000
 
-# nested dissection: a part this small is ordered as it is (the band order within it)
-ND_LEAF = 32
+def minimum_degree(n: int, edge_i: np.ndarray, edge_j: np.ndarray) -> np.ndarray:
+    """A fill-reducing order of the particles of a lattice: the multiple minimum degree ordering of
+    its graph (Liu, ACM TOMS 11, 1985), as SuperLU computes it for ``A + A^T`` (scipy's ``splu``,
+    ``permc_spec="MMD_AT_PLUS_A"``), on the particle graph (each particle's D x D block follows).
 
-
-def nested_dissection(x: np.ndarray, y: np.ndarray, edge_i: np.ndarray, edge_j: np.ndarray,
-                      leaf: int = ND_LEAF) -> np.ndarray:  # fmt: skip
-    """A fill-reducing order of the particles of a planar lattice: geometric nested dissection.
-
-    The particles are split at the median of their longer extent; the separator is the particles of
-    the upper half that have a lattice edge to the lower half; the two halves less the separator are
-    ordered first (recursively), the separator last (George, SIAM J. Numer. Anal. 10, 1973, for
-    grids). Returns ``order``: ``order[k]`` is the particle in position ``k``.
+    The ordering is computed on a diagonally dominant matrix of the graph (its factor, which SuperLU
+    makes alongside, is discarded). Returns ``order``: ``order[k]`` is the particle in position
+    ``k``. On the 8,400-particle box it leaves 0.61 M entries in L where a geometric nested
+    dissection left 1.05 M, in 27 ms against 214 (docs/performance.md, Scale).
     """
-    n = len(x)
-    nbr_ptr = np.zeros(n + 1, np.int64)
-    np.add.at(nbr_ptr, edge_i + 1, 1)
-    np.add.at(nbr_ptr, edge_j + 1, 1)
-    nbr_ptr = np.cumsum(nbr_ptr)
-    nbr = np.empty(nbr_ptr[-1], np.int64)
-    fill = nbr_ptr[:-1].copy()
-    for a, b in ((edge_i, edge_j), (edge_j, edge_i)):
-        for k in range(len(a)):
-            nbr[fill[a[k]]] = b[k]
-            fill[a[k]] += 1
-    side = np.zeros(n, np.int8)
-    out: list[np.ndarray] = []
-    stack = [(np.arange(n), False)]
-    while stack:
-        idx, is_sep = stack.pop()
-        if is_sep or len(idx) <= leaf:
-            out.append(idx)
-            continue
-        px, py = x[idx], y[idx]
-        coord = px if np.ptp(px) >= np.ptp(py) else py
-        med = np.median(coord)
-        low = idx[coord < med]
-        high = idx[coord >= med]
-        if len(low) == 0 or len(high) == 0:
-            out.append(idx)
-            continue
-        side[low] = 1
-        side[high] = 2
-        sep = np.array([i for i in high if np.any(side[nbr[nbr_ptr[i]:nbr_ptr[i + 1]]] == 1)], np.int64)
-        side[idx] = 0
-        rest = np.setdiff1d(high, sep, assume_unique=True) if len(sep) else high
-        # popped in reverse: the low half first, then the high half, then the separator
-        stack.append((sep, True))
-        stack.append((rest, False))
-        stack.append((low, False))
-    return np.concatenate(out) if out else np.zeros(0, np.int64)
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    if n == 0:
+        return np.zeros(0, np.int64)
+    g = sp.coo_matrix((np.full(len(edge_i), -1.0), (edge_i, edge_j)), shape=(n, n))
+    g = sp.csc_matrix(g + g.T + sp.diags(np.full(n, 2.0 * max(1, len(edge_i)))))
+    perm_c = splu(g, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True}).perm_c  # fmt: skip
+    return np.argsort(perm_c).astype(np.int64)  # perm_c[i] is particle i's position
 
 
 @njit(cache=True)
@@ -179,7 +149,7 @@ def band_pattern(edge_i, edge_j, perm, hb, dim, order):
     """The upper-triangle CSC pattern, in the sparse order, of the band matrix's non-zeros, and where
     each entry sits in the band.
 
-    Particle ``i`` owns the band rows ``dim perm[i] + a``; ``order`` (nested dissection) puts
+    Particle ``i`` owns the band rows ``dim perm[i] + a``; ``order`` (:func:`minimum_degree`) puts
     particle ``order[k]`` at sparse rows ``dim k + a``. Returns ``Ap, Ai, br, bk, q``: for entry
     ``s``, ``A[Ai[s], col] = ab[br[s], bk[s]]`` (``bk = hb - (br - c)``, the band's layout, c the
     band column); ``q[r]`` is the sparse row of band row ``r``.
