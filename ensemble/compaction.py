@@ -28,7 +28,7 @@ from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
 from kernels.laws import BAR_NONE, bar_force, geometric_types
-from kernels.sparse import SPARSE_MIN_DOF, band_pattern, ldl_etree, minimum_degree
+from kernels.sparse import band_pattern, ldl_etree, minimum_degree
 
 __all__ = [
     "CompactionResult",
@@ -179,8 +179,7 @@ class _Lattice:
     """One triangulation with what the kernel keeps per triangulation: its bars, its linear system
     and the Newton predictor's history of the steps computed with it."""
 
-    def __init__(self, n: int, tri: Triangulation, pos: np.ndarray | None = None,
-                 sparse_min_dof: int = SPARSE_MIN_DOF):  # fmt: skip
+    def __init__(self, n: int, tri: Triangulation, sparse_min_dof: int | None = None):
         ne = max(1, len(tri.edge_i))
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
@@ -191,8 +190,8 @@ class _Lattice:
         self.tri = tri
         self.bars = R.new_bars(len(tri.edge_i))
         sparse = None
-        if pos is not None and DIM * n >= sparse_min_dof and len(tri.edge_i):
-            sparse = _sparse_structure(tri, pos, n)
+        if sparse_min_dof is not None and DIM * n >= sparse_min_dof and len(tri.edge_i):
+            sparse = _sparse_structure(tri, n)  # a large lattice (None: the band, as for tests)
         self.work = R.new_work(DIM * n, tri.hb, sparse)
         # the Newton predictor's history of free increments computed with this triangulation
         # (kernels.stepper._predict), and the last step it was updated at
@@ -206,7 +205,7 @@ class _Lattice:
                 mine[:] = theirs
 
 
-def _sparse_structure(tri: Triangulation, pos: np.ndarray, n: int) -> tuple:
+def _sparse_structure(tri: Triangulation, n: int) -> tuple:
     """The sparse factor's order and symbolic structure for one triangulation (kernels.sparse)."""
     order = minimum_degree(n, tri.edge_i, tri.edge_j)
     Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), DIM, order)
@@ -329,7 +328,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []
     tri = triangulate(pos[:, 0], pos[:, 1])
-    lat = _Lattice(n, tri, pos, int(c.sparse_min_dof))
+    lat = _Lattice(n, tri, int(c.sparse_min_dof))
     recent = [] if tri.always_rebuild else [lat]
     switches = 0
     state.rebuilt[0] = 1
@@ -456,7 +455,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         break
                 else:
                     tri = triangulate(pos[:, 0], pos[:, 1])
-                    lat = _Lattice(n, tri, pos, int(c.sparse_min_dof))
+                    lat = _Lattice(n, tri, int(c.sparse_min_dof))
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:
                         recent.insert(0, lat)

@@ -1,7 +1,9 @@
 """Sparse LDL^T factorisation of the lattice tangent for large boxes (docs/performance.md, Scale).
 
 The banded profile Cholesky of :mod:`kernels.solve` costs ``n hb^2`` with a half-band ``hb`` that
-grows as ``sqrt(n)`` on a 2D lattice: ``n^2``. Above ``SPARSE_MIN_DOF`` degrees of freedom the
+grows as ``sqrt(n)`` on a 2D lattice: ``n^2``. Above ``compaction.sparse_min_dof`` degrees of
+freedom (2000 by default: the measured crossover of the two factors' times,
+benchmarks/fill_orderings.py; the band wins at 270, ties near 1,000-2,000, loses 6 x at 16,800) the
 tangent is factored instead in a fill-reducing order (minimum degree on the lattice graph, computed
 at each rebuild of the triangulation: :func:`minimum_degree`), as ``K = L D L^T`` with the
 up-looking algorithm of QDLDL (Stellato, Banjac, Goulart, Bemporad and Boyd, OSQP, Math. Prog.
@@ -19,9 +21,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# degrees of freedom from which the sparse factor replaces the band (measured crossover of the factor
-# time, benchmarks/fill_orderings.py: the band wins at 270, ties near 1,000, loses 6 x at 16,800)
-SPARSE_MIN_DOF = 2000
 
 def minimum_degree(n: int, edge_i: np.ndarray, edge_j: np.ndarray) -> np.ndarray:
     """A fill-reducing order of the particles of a lattice: the multiple minimum degree ordering of
