@@ -290,16 +290,12 @@ def reduce_holds(runs: pd.DataFrame, swept: Mapping[str, Mapping[str, Any]] | No
             "load_N": loads,
             "n": np.full(len(loads), len(group), np.int64),
         }
-        n = len(group)
-        for q in HOLD_QUANTITIES:
-            values = np.array([np.asarray(v, np.float64) for v in group[f"held_{q}"]])  # (n, loads)
-            mean = values.mean(axis=0)
-            if n > 1:
-                std = values.std(axis=0, ddof=1)
-                ci95 = stdtrit(n - 1, 0.975) * std / np.sqrt(n)
-            else:
-                std = ci95 = np.full(len(loads), np.nan)
-            frame[f"{q}_mean"], frame[f"{q}_std"], frame[f"{q}_ci95"] = mean, std, ci95
+        acc = _Welford((len(loads), len(HOLD_QUANTITIES)))
+        for _, run in group.iterrows():  # one realization: its held states, (loads, quantities)
+            acc.add(np.column_stack([np.asarray(run[f"held_{q}"], np.float64) for q in HOLD_QUANTITIES]))
+        mean, std, ci95 = acc.result()
+        for j, q in enumerate(HOLD_QUANTITIES):
+            frame[f"{q}_mean"], frame[f"{q}_std"], frame[f"{q}_ci95"] = mean[:, j], std[:, j], ci95[:, j]
         frame = pd.DataFrame(frame)
         for key, value in swept.get(str(case), {}).items():
             frame[key] = [value] * len(frame)
