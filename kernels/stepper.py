@@ -328,6 +328,21 @@ def _move_plate(u, contacts, pw, pax, psg, off_new, d):
 
 
 @njit(cache=True)
+def _plate_reaction(g, perm, contacts, u, kv, pw, pax, psg):
+    """The packing's reaction on the plate ``pw`` [N]: its supports' ``-g`` and its virtual wall
+    bars' ``kv u``, compressive positive (as kernels.verification.reactions counts them)."""
+    dim = u.shape[1]
+    s = 0.0
+    for i in range(u.shape[0]):
+        if contacts.support[i, pax] == pw:
+            s += g[dim * perm[i] + pax]
+    for i in range(u.shape[0]):
+        if contacts.virtual[i, pax] == pw:
+            s += kv * u[i, pax]
+    return -psg * s
+
+
+@njit(cache=True)
 def _same_2d(state, saved):
     """True when the per-axis contact state ``state`` (n, D) equals ``saved``: the supports (their
     increments follow) or the slip directions."""
@@ -451,7 +466,6 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             if contacts.virtual[i, pax] == pw:
                 nvi += 1
     vi_rows = np.empty(nvi, np.int64)
-    vi_part = np.empty(nvi, np.int64)
     pl_rows = np.empty(npl, np.int64)
     plrow = np.zeros(ndof if plate else 1, np.bool_)
     cvec = np.zeros(ndof if plate else 1)
@@ -466,7 +480,6 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         k = 0
         for i in range(n):
             if contacts.virtual[i, pax] == pw:
-                vi_part[k] = i
                 vi_rows[k] = dim * perm[i] + pax
                 k += 1
     fcol = np.zeros(nslip)  # the plate's column in the sliding rows (friction)
@@ -508,21 +521,17 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                             ab[p + a, hb] += c
         kpp = 0.0
         if plate:
-            rsum = 0.0
             for r in range(ndof):
                 cvec[r] = 0.0
             for k in range(npl):
                 r = pl_rows[k]
-                rsum += g[r]
                 for j in range(max(0, r - hb), min(ndof, r + hb + 1)):
                     kj = ab[r, hb - (r - j)] if j <= r else ab[j, hb - (j - r)]
                     if plrow[j]:
                         kpp += kj
                     elif not fixed[j]:
                         cvec[j] += kj
-            for k in range(nvi):
-                rsum += materials.kv * u[vi_part[k], pax]
-            e_pl = force + psg * rsum  # F - R
+            e_pl = force - _plate_reaction(g, perm, contacts, u, materials.kv, pw, pax, psg)
             # a sliding contact's Coulomb force follows its normal reaction, which the plate's rows
             # move: the plate's column of the non-symmetric tangent gains c sum_P K[a, P] in the
             # sliding row (as the Woodbury coupling rows of the free columns below)
@@ -849,20 +858,6 @@ def _write_record(rec, row, step, t, nb, counts, newton, res, retries, contacts,
 
 # load control: the plate's speed limit is switched on or off at most this often in one step
 MAX_CAP_SWITCHES = 2
-
-
-@njit(cache=True)
-def _plate_reaction(g, perm, contacts, u, kv, pw, pax, psg):
-    """The packing's reaction on the plate ``pw`` [N]: its supports' ``-g`` and its virtual wall
-    bars' ``kv u``, compressive positive (as kernels.verification.reactions counts them)."""
-    dim = u.shape[1]
-    s = 0.0
-    for i in range(u.shape[0]):
-        if contacts.support[i, pax] == pw:
-            s += g[dim * perm[i] + pax]
-        if contacts.virtual[i, pax] == pw:
-            s += kv * u[i, pax]
-    return -psg * s
 
 
 # load control: a record row at least when the time since the last one reached this share of the
