@@ -85,36 +85,23 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
 
 def sparse_costs(packing) -> tuple[float, float]:
     """Best-of-5 time [s] of one sparse factorisation (gather included) and one solve of the
-    packing's tangent (kernels.sparse, as kernels.stepper runs them above sparse_min_dof)."""
+    packing's tangent, through the stepper's own path (ensemble.compaction._sparse_structure,
+    kernels.stepper._factor and _solve) as it runs above sparse_min_dof."""
     import time
 
     from fill_orderings import tangent
 
+    from ensemble.compaction import _sparse_structure
     from ensemble.lattice import triangulate
-    from kernels.solve import PIVOT_RTOL
-    from kernels.sparse import band_pattern, ldl_etree, ldl_factor, ldl_solve, minimum_degree
+    from kernels.records import new_work
+    from kernels.stepper import _factor, _solve
 
     ab, hb, n = tangent(float(packing.width_mm))
-    tri = triangulate(packing.x_mm, packing.y_mm)
-    order = minimum_degree(len(packing.x_mm), tri.edge_i, tri.edge_j)
-    Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), 2, order)
     nd = 2 * n
-    etree, lnz, iw = np.empty(nd, np.int64), np.empty(nd, np.int64), np.empty(3 * nd, np.int64)
-    nnz = ldl_etree(nd, Ap, Ai, etree, lnz, iw)
-    lp = np.zeros(nd + 1, np.int64)
-    lp[1:] = np.cumsum(lnz)
-    li, lx, d, dinv = np.empty(nnz, np.int64), np.empty(nnz), np.empty(nd), np.empty(nd)
-    bw, fw, x = np.empty(nd, np.bool_), np.empty(nd), np.ones(nd)
-
-    def fac():
-        ax = ab[br, bk]
-        ldl_factor(nd, Ap, Ai, ax, lp, li, lx, d, dinv, lnz, etree, iw, bw, fw, PIVOT_RTOL)
-
-    def sol():
-        ldl_solve(nd, lp, li, lx, dinv, x)
-
+    work = new_work(nd, hb, _sparse_structure(triangulate(packing.x_mm, packing.y_mm), n))
+    x = np.ones(nd)
     best = []
-    for f in (fac, sol):
+    for f in (lambda: _factor(work, ab, nd, hb, 2), lambda: _solve(work, ab, nd, hb, x)):
         f()
         ts = []
         for _ in range(5):

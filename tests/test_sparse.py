@@ -11,12 +11,14 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from ensemble.compaction import compact
+from ensemble.compaction import _sparse_structure, compact
 from ensemble.config import load_config
 from ensemble.lattice import triangulate
 from ensemble.packing import pack
-from kernels.solve import PIVOT_RTOL
-from kernels.sparse import band_pattern, ldl_etree, ldl_factor, ldl_solve, minimum_degree
+from kernels.records import new_work
+from kernels.sparse import minimum_degree
+from kernels.stepper import _factor as _factor_band
+from kernels.stepper import _solve
 
 SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
 
@@ -49,24 +51,19 @@ def _lattice_matrix(n_side=9, contrast=1.0, seed=0):
     return x, y, tri, ab, hb
 
 
-def _factor(x, y, tri, ab, hb):
-    order = minimum_degree(len(x), tri.edge_i, tri.edge_j)
-    Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, hb, 2, order)
-    nd = ab.shape[0]
-    etree = np.empty(nd, np.int64)
-    Lnz = np.empty(nd, np.int64)
-    iw = np.empty(3 * nd, np.int64)
-    nnz = ldl_etree(nd, Ap, Ai, etree, Lnz, iw)
-    Lp = np.zeros(nd + 1, np.int64)
-    Lp[1:] = np.cumsum(Lnz)
-    Li = np.empty(max(nnz, 1), np.int64)
-    Lx = np.empty(max(nnz, 1))
-    D = np.empty(nd)
-    Dinv = np.empty(nd)
-    Ax = ab[br, bk]
-    bad = ldl_factor(nd, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iw, np.empty(nd, np.bool_),
-                     np.empty(nd), PIVOT_RTOL)  # fmt: skip
-    return bad, (Lp, Li, Lx, Dinv), q, (Ap, Ai, Ax)
+def _factor(tri, ab, hb):
+    """The stepper's own sparse path on ``ab``: the structure compact() builds for a lattice
+    (ensemble.compaction._sparse_structure), its Work, and kernels.stepper._factor; returns the
+    failing band row (-1: none) and the Work holding the factor (kernels.stepper._solve)."""
+    n = ab.shape[0] // 2
+    work = new_work(ab.shape[0], hb, _sparse_structure(tri, n))
+    return _factor_band(work, ab.copy(), ab.shape[0], hb, 2), work
+
+
+def _solve_band(work, ab, hb, b):
+    x = b.copy()
+    _solve(work, ab, ab.shape[0], hb, x)
+    return x
 
 
 def _dense(ab, hb):
@@ -84,9 +81,9 @@ def test_minimum_degree_is_a_permutation_and_cuts_the_fill():
     x, y, tri, ab, hb = _lattice_matrix(30)
     order = minimum_degree(len(x), tri.edge_i, tri.edge_j)
     assert np.array_equal(np.sort(order), np.arange(len(x)))
-    bad, (Lp, *_), _, _ = _factor(x, y, tri, ab, hb)
+    bad, work = _factor(tri, ab, hb)
     assert bad == -1
-    assert Lp[-1] < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
+    assert work.sp_Lp[-1] < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
 
 
 @pytest.mark.parametrize("contrast", [1.0, 1e9, 1e11])
@@ -101,14 +98,11 @@ def test_the_sparse_factor_solves_lattice_matrices_as_scipy_does(contrast):
     order's last pivot falls below PIVOT_RTOL of its diagonal (a mechanism reported) where the
     band's order does not: the pivot test depends on the order at that contrast."""
     x, y, tri, ab, hb = _lattice_matrix(9, contrast)
-    bad, (Lp, Li, Lx, Dinv), q, _ = _factor(x, y, tri, ab, hb)
+    bad, work = _factor(tri, ab, hb)
     assert bad == -1
     K = _dense(ab, hb)
     b = np.random.default_rng(1).standard_normal(K.shape[0])
-    xs = np.empty_like(b)
-    xs[q] = b
-    ldl_solve(len(b), Lp, Li, Lx, Dinv, xs)
-    mine = xs[q]
+    mine = _solve_band(work, ab, hb, b)
     ref = sla.spsolve(sp.csc_matrix(K), b)
     norm_k = np.linalg.norm(K, 2)
     for sol in (mine, ref):
@@ -126,8 +120,8 @@ def test_a_mechanism_is_reported_as_the_band_factor_does():
         ab[r, hb - (r - c)] = 0.0
     for rr in range(r, min(ab.shape[0], r + hb + 1)):
         ab[rr, hb - (rr - r)] = 0.0
-    bad, _, q, _ = _factor(x, y, tri, ab, hb)
-    assert bad == q[r]
+    bad, _ = _factor(tri, ab, hb)
+    assert bad == r  # the band row, which the stepper turns into the particle and axis named
 
 
 def test_a_compaction_with_the_sparse_factor_gives_the_band_factor_s_results():
