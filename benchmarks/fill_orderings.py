@@ -57,7 +57,7 @@ def tangent(width: float):
     materials = materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa,
                                  m.binder_viscosity_MPa_s, m.virtual_stiffness_N_per_mm)  # fmt: skip
     assemble(pos, u, bars, nb, tri.perm, hb, particles_record(rc, rp), materials, dt,
-             np.full((n, 2), NO_WALL, np.int64), False, True, ab, g)  # fmt: skip
+             np.full((n, 2), NO_WALL, np.int64), False, True, True, ab, g)  # fmt: skip
     ab[:, hb] += 1e-6 * np.maximum(ab[:, hb], 1e-12) + 1e-9  # no supports: regularise the diagonal
     return ab, hb, n
 

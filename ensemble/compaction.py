@@ -292,6 +292,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         lscale=max(width, h0),
         min_substep_ratio=float(c.min_substep_ratio),
         min_bracing=float(c.min_bracing),
+        krylov_max=int(c.krylov_iterations),
     )
     walls = R.box_walls(width, h0, dz, *wall_laws(cfg))
     n_walls = len(walls.axis)
@@ -371,6 +372,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             "newton_iterations": int(state.newton[0]),
             "assemblies": int(state.assemblies[0]),
             "factorisations": int(state.factorisations[0]),
+            "krylov_iterations": int(state.krylov[0]),
+            "krylov_fallbacks": int(state.krylov_failed[0]),
             "verification_resolves": int(state.verify[0]),
             "substeps": int(state.substeps[0]),
             "cutbacks": int(state.cutbacks[0]),

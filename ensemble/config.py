@@ -146,8 +146,11 @@ class CompactionConfig:
     step_tolerance: float = 1e-3
     dt_max_s: float = 1e-3
     # from this many degrees of freedom (2 a particle) the tangent is factored as a sparse L D L^T in
-    # a nested-dissection order instead of the band (kernels.sparse; docs/performance.md, Scale)
-    sparse_min_dof: int = 2000
+    # a minimum-degree order instead of the band (kernels.sparse; docs/performance.md, Scale)
+    sparse_min_dof: int = 400
+    # with the sparse factor, conjugate-gradient iterations on the factor at hand before the tangent
+    # is factored afresh (kernels.stepper, KRYLOV_MAX; 0: a factorisation at each correction)
+    krylov_iterations: int = 12
 
 
 # the contact laws a wall may follow along its plane (kernels.records.WALL_LAWS)
@@ -272,6 +275,7 @@ _NON_NEGATIVE = {
     "compaction.min_bracing",
     "compaction.gravity_ramp_s",
     "compaction.sparse_min_dof",
+    "compaction.krylov_iterations",
     "walls.side_friction",
     "walls.floor_friction",
     "walls.piston_friction",
@@ -295,7 +299,10 @@ _OMITTED_AT_DEFAULT = {
     ("compaction", "adaptive"): False,
     ("compaction", "step_tolerance"): 1e-3,
     ("compaction", "dt_max_s"): 1e-3,
-    ("compaction", "sparse_min_dof"): 2000,  # the band below it: the factor of every run before
+    # the band below it: the factor of every run before (2000 until the conjugate gradients on the
+    # kept factor made the sparse path the faster one from ~300 degrees of freedom)
+    ("compaction", "sparse_min_dof"): 400,
+    ("compaction", "krylov_iterations"): 12,
     # smooth walls are the walls of every run before the wall laws
     ("walls", "side"): "smooth",
     ("walls", "floor"): "smooth",

@@ -74,7 +74,8 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
 
 
 @njit(cache=True)
-def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k, ab, g):
+def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k, clear,
+             ab, g):  # fmt: skip
     """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g`` (Eq. 2-7).
 
     ``x0`` and ``u`` are ``(n, 2)``: the positions at the step start and the step's increments
@@ -86,7 +87,9 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
     ``bars.law`` (the laws of the previous iteration). ``particles.pcls``, ``peak_d``, ``peak_lc``: each
     particle's radius class and the envelope peaks of the class pairs
     (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without ``with_k``
-    only the forces are assembled (``ab`` is left alone: it holds a factor). ``dt`` [s] is the
+    only the forces are assembled (``ab`` is left alone: it holds a factor); with it and ``clear``
+    the band is zeroed first (without ``clear`` the caller zeroed the entries the lattice can fill:
+    kernels.stepper._newton: the sparse factor's pattern). ``dt`` [s] is the
     duration of the step (the dashpot rate of Eq. 8). Writes each bar's force, law and length into
     ``bars.force``, ``bars.law`` and ``bars.length``. ``bars.w``: each bar's last evaluation of the
     binder redistribution (Fig. 10), the distance, the angle (-1: none) and its d-derivative; the
@@ -94,7 +97,7 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
     depend on them (to the 1e-12 of the angle solve), only the cost of the solve.
     """
     kv = materials.kv
-    _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, ab, g)
+    _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, clear, ab, g)
     # the planar lattice, written out with the records' arrays as locals: the hot path of stage 2
     bar_i = bars.i
     bar_j = bars.j
@@ -171,14 +174,15 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
 
 
 @njit(cache=True)
-def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, ab, g):
-    """Start the assembly: zero ``g`` (and ``ab``), add the loads and the virtual wall bars."""
+def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, clear, ab, g):
+    """Start the assembly: zero ``g`` (and ``ab`` with ``clear``), add the loads and the virtual
+    wall bars."""
     n = x0.shape[0]
     dim = x0.shape[1]
     ndof = dim * n
     for r in range(ndof):
         g[r] = 0.0
-    if with_k:
+    if with_k and clear:
         for r in range(ndof):
             for k in range(hb + 1):
                 ab[r, k] = 0.0
@@ -195,9 +199,9 @@ def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, ab, g)
 
 @njit(cache=True)
 def assemble_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k,
-                ab, g):  # fmt: skip
+                clear, ab, g):  # fmt: skip
     """:func:`assemble` for positions of any dimension ``D`` (``D x D`` blocks)."""
-    _loads_and_wall_bars(x0, u, perm, hb, particles, materials.kv, virtual, with_k, ab, g)
+    _loads_and_wall_bars(x0, u, perm, hb, particles, materials.kv, virtual, with_k, clear, ab, g)
     _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g)
 
 
@@ -308,7 +312,7 @@ def assemble_lattice(pos, u, edge_i, edge_j, perm, hb, particles, materials, dt,
     g = np.zeros(dim * n)
     kernel = assemble if dim == 2 else assemble_nd
     kernel(pos, u, bars, ne, np.asarray(perm, np.int64), int(hb), particles, materials, float(dt),
-           virtual, frozen, True, ab, g)  # fmt: skip
+           virtual, frozen, True, True, ab, g)  # fmt: skip
     return ab, g, bars
 
 

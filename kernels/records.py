@@ -75,6 +75,7 @@ class Numerics(NamedTuple):
     lscale: float  # box size [mm]: the round-off floor of the convergence tests
     min_substep_ratio: float  # cut-back floor: the smallest sub-step over the step
     min_bracing: float  # kernels.lattice.brace_bars (0: none)
+    krylov_max: int  # conjugate-gradient iterations on a kept sparse factor (kernels.stepper; 0: none)
 
 
 class Walls(NamedTuple):
@@ -172,6 +173,7 @@ class Work(NamedTuple):
     sp_bw: np.ndarray  # (ndof,) bool work
     sp_fw: np.ndarray  # (ndof,) float work
     sp_x: np.ndarray  # (ndof,) a right side in the sparse order
+    sp_cg: np.ndarray  # (4, ndof) the preconditioned conjugate gradients' vectors (kernels.sparse)
 
 
 class Predictor(NamedTuple):
@@ -275,6 +277,8 @@ class State(NamedTuple):
     err_rej: np.ndarray
     dt_rej: np.ndarray
     jumped: np.ndarray  # 1: the last step was accepted with an error that halving did not shrink
+    krylov: np.ndarray  # conjugate-gradient iterations on a kept sparse factor so far (_newton)
+    krylov_failed: np.ndarray  # conjugate-gradient solves that fell back to a factorisation
 
 
 class Failure(NamedTuple):
@@ -343,7 +347,8 @@ def new_work(ndof: int, hb: int, sparse=None) -> Work:
     if sparse is None:
         sp = dict(sp_on=False, sp_Ap=i1, sp_Ai=i1, sp_br=i1, sp_bk=i1, sp_q=i1, sp_qi=i1, sp_Ax=f1,
                   sp_Lp=i1, sp_Li=i1, sp_Lx=f1, sp_D=f1, sp_Dinv=f1, sp_Lnz=i1, sp_etree=i1,
-                  sp_iw=i1, sp_bw=np.zeros(1, np.bool_), sp_fw=f1, sp_x=f1)  # fmt: skip
+                  sp_iw=i1, sp_bw=np.zeros(1, np.bool_), sp_fw=f1, sp_x=f1,
+                  sp_cg=np.zeros((4, 1)))  # fmt: skip
     else:
         Ap, Ai, br, bk, q, etree, Lnz = sparse
         qi = np.empty_like(q)
@@ -355,10 +360,11 @@ def new_work(ndof: int, hb: int, sparse=None) -> Work:
                   sp_Ax=np.zeros(len(Ai)), sp_Lp=Lp, sp_Li=np.zeros(nnz, np.int64),
                   sp_Lx=np.zeros(nnz), sp_D=np.zeros(ndof), sp_Dinv=np.zeros(ndof), sp_Lnz=Lnz,
                   sp_etree=etree, sp_iw=np.zeros(3 * ndof, np.int64),
-                  sp_bw=np.zeros(ndof, np.bool_), sp_fw=np.zeros(ndof), sp_x=np.zeros(ndof))  # fmt: skip
+                  sp_bw=np.zeros(ndof, np.bool_), sp_fw=np.zeros(ndof), sp_x=np.zeros(ndof),
+                  sp_cg=np.zeros((4, ndof)))  # fmt: skip
     return Work(
         ab=np.zeros((ndof, hb + 1)),
-        abf=np.empty((ndof, hb + 1)),
+        abf=np.zeros((ndof, hb + 1)),  # zeros: a sparse lattice's band is cleared on its pattern only
         first=np.zeros(ndof, np.int64),
         g=np.zeros(ndof),
         du=np.zeros(ndof),
@@ -393,7 +399,7 @@ def new_state(n: int) -> State:
         substeps=i1(), min_dt=np.full(1, np.inf), max_dt=f1(), braced=i1(), relaxing=i1(),
         passes=i1(), rearrangements=i1(), relax_dt=f1(), far_ratio=f1(), rested=i1(),
         tightened=i1(), tether=np.zeros(n), rejected=i1(), err_rej=f1(), dt_rej=f1(),
-        jumped=i1(),
+        jumped=i1(), krylov=i1(), krylov_failed=i1(),
     )  # fmt: skip
 
 

@@ -181,3 +181,77 @@ def band_pattern(edge_i, edge_j, perm, hb, dim, order):
     np.add.at(Ap, col + 1, 1)
     Ap = np.cumsum(Ap)
     return Ap, row.astype(np.int64), rb.astype(np.int64), (hb - (rb - cb)).astype(np.int64), q
+
+
+@njit(cache=True)
+def sym_matvec(n, Ap, Ai, Ax, x, y):
+    """``y = A x`` for the symmetric ``A`` whose upper triangle (diagonal included) is the CSC
+    ``(Ap, Ai, Ax)``."""
+    for i in range(n):
+        y[i] = 0.0
+    for j in range(n):
+        xj = x[j]
+        s = 0.0
+        for p in range(Ap[j], Ap[j + 1]):
+            i = Ai[p]
+            a = Ax[p]
+            y[i] += a * xj
+            if i != j:
+                s += a * x[i]
+        y[j] += s
+
+
+@njit(cache=True)
+def ldl_pcg(n, Ap, Ai, Ax, Lp, Li, Lx, Dinv, b, x, cg, atol, max_it):
+    """``A x = b`` by conjugate gradients preconditioned with the factor ``L D L^T`` of a nearby
+    matrix (Hestenes and Stiefel 1952; the preconditioned form: Saad, Iterative Methods for Sparse
+    Linear Systems, 2nd ed., SIAM 2003, Algorithm 9.1). ``A`` is the upper triangle ``(Ap, Ai, Ax)``
+    (symmetric positive definite), ``cg`` (4, n) work space; ``x`` starts at 0.
+
+    Returns the iterations that brought ``|b - A x|`` to ``atol`` or below, or -1 if ``max_it`` did
+    not (or a direction of non-positive curvature showed: ``A`` is not positive definite).
+    """
+    r = cg[0]
+    z = cg[1]
+    p = cg[2]
+    q = cg[3]
+    rr = 0.0
+    for i in range(n):
+        x[i] = 0.0
+        r[i] = b[i]
+        rr += b[i] * b[i]
+    if np.sqrt(rr) <= atol:
+        return 0
+    for i in range(n):
+        z[i] = r[i]
+    ldl_solve(n, Lp, Li, Lx, Dinv, z)
+    rz = 0.0
+    for i in range(n):
+        p[i] = z[i]
+        rz += r[i] * z[i]
+    for it in range(1, max_it + 1):
+        sym_matvec(n, Ap, Ai, Ax, p, q)
+        pq = 0.0
+        for i in range(n):
+            pq += p[i] * q[i]
+        if not pq > 0.0:
+            return -1
+        alpha = rz / pq
+        rr = 0.0
+        for i in range(n):
+            x[i] += alpha * p[i]
+            r[i] -= alpha * q[i]
+            rr += r[i] * r[i]
+        if np.sqrt(rr) <= atol:
+            return it
+        for i in range(n):
+            z[i] = r[i]
+        ldl_solve(n, Lp, Li, Lx, Dinv, z)
+        rz_new = 0.0
+        for i in range(n):
+            rz_new += r[i] * z[i]
+        beta = rz_new / rz
+        rz = rz_new
+        for i in range(n):
+            p[i] = z[i] + beta * p[i]
+    return -1

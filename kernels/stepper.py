@@ -23,7 +23,7 @@ from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import FRICTION, NO_WALL, Materials
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
-from kernels.sparse import ldl_factor, ldl_solve
+from kernels.sparse import ldl_factor, ldl_pcg, ldl_solve
 from kernels.verification import (
     assign_supports,
     box_bounds,
@@ -118,6 +118,17 @@ MIN_STEP_SHARE = 1.0 / 16.0
 # corrections in a solve (more let a soft mode, a particle held by virtual bars only, wander
 # between stale and fresh corrections: docs/robustness.md).
 MAX_CHEAP = 1
+# Large lattices (the sparse factor, compaction.sparse_min_dof): a correction is first solved by
+# conjugate gradients on its tangent, preconditioned with the factor at hand (the tangent of an
+# earlier iterate or step, kept across steps and calls: it differs by the bars whose law or
+# stiffness moved and the supports that changed, a low-rank change the iterations absorb). The
+# tangent is factored afresh only when Numerics.krylov_max iterations (compaction.krylov_iterations)
+# do not bring the linear residual to KRYLOV_ETA of the out-of-balance force or KRYLOV_SHARE of
+# Newton's tolerance: an inexact Newton method (Dembo, Eisenstat and Steihaug, SIAM J. Numer. Anal.
+# 19, 1982), whose next residual is at most KRYLOV_ETA of this one plus Newton's quadratic term; the
+# convergence tests are Newton's, evaluated exactly. docs/performance.md, Scale, has the counts.
+KRYLOV_ETA = 1e-3
+KRYLOV_SHARE = 0.1
 
 # Round-off floor of the convergence tests, in units of machine epsilon times the box size: a
 # residual force below ROUNDOFF * eps * L * |diag K| (the force of a displacement of ROUNDOFF ulps of
@@ -235,6 +246,51 @@ def _solve(work, abf, ndof, hb, x):
     ldl_solve(ndof, work.sp_Lp, work.sp_Li, work.sp_Lx, work.sp_Dinv, y)
     for r in range(ndof):
         x[r] = y[work.sp_q[r]]
+
+
+@njit(cache=True)
+def _loose_particle(ab, hb, fixed, dim):
+    """The first band row of a particle whose own diagonal block fails the factor's pivot test
+    (PIVOT_RTOL): a free row with nothing on its diagonal, or in 2D a particle whose bars are all
+    along one line (its block ``k n n^T`` of rank one). Every factorisation of the tangent fails
+    there or earlier (eliminating more rows only lowers a pivot of a positive semi-definite
+    matrix): a mechanism, found without one. Returns -1 if there is none. A rigid cluster floating
+    free of the rest is a mechanism this does not see (only a factorisation does)."""
+    ndof = fixed.shape[0]
+    for p in range(0, ndof, dim):
+        for a in range(dim):
+            r = p + a
+            if not fixed[r] and not ab[r, hb] > 0.0:
+                return r
+        if dim == 2 and not fixed[p] and not fixed[p + 1]:
+            a00 = ab[p, hb]
+            a11 = ab[p + 1, hb]
+            a10 = ab[p + 1, hb - 1]
+            if not a11 - a10 * a10 / a00 > PIVOT_RTOL * a11:
+                return p + 1
+    return -1
+
+
+@njit(cache=True)
+def _krylov(work, ab, ndof, g, fixed, du, atol, max_it):
+    """``du = K^-1 g`` on the free rows by conjugate gradients on the constrained tangent in ``ab``,
+    preconditioned with the sparse factor at hand (KRYLOV_ETA); returns the iterations, or -1 if
+    ``max_it`` did not reach ``atol`` (then ``du`` is undefined and the tangent must be factored)."""
+    for s in range(work.sp_Ai.shape[0]):  # the tangent in the factor's order (its gather)
+        work.sp_Ax[s] = ab[work.sp_br[s], work.sp_bk[s]]
+    b = work.sp_fw  # the factor's float work, free between factorisations
+    for r in range(ndof):
+        b[work.sp_q[r]] = 0.0 if fixed[r] else g[r]
+    y = work.sp_x
+    its = ldl_pcg(ndof, work.sp_Ap, work.sp_Ai, work.sp_Ax, work.sp_Lp, work.sp_Li, work.sp_Lx,
+                  work.sp_Dinv, b, y, work.sp_cg, atol, max_it)  # fmt: skip
+    for r in range(ndof):
+        b[r] = 0.0  # ldl_factor expects its work zeroed
+    if its < 0:
+        return -1
+    for r in range(ndof):
+        du[r] = y[work.sp_q[r]]
+    return its
 
 
 @njit(cache=True)
@@ -389,6 +445,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     fext = particles.fext
     relaxing = state.relaxing[0] != 0
     tether = state.tether
+    krylov = work.sp_on and numerics.krylov_max > 0  # KRYLOV_ETA
     # The tangent is factored in place and the two buffers exchange roles (no copy of the band):
     # ``ab`` receives the next assembly, ``abf`` holds the factor at hand.
     ab = work.abf if work.swapped[0] else work.ab
@@ -501,12 +558,18 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         # slope jumps, and Newton can cycle across the kink. After FREEZE_AFTER iterations the
         # types are frozen for the rest of the step; they are reassigned after the step (2.2.3).
         frozen = it >= FREEZE_AFTER
+        # a sparse lattice's band is only read on the factor's pattern: zero that alone (the rest
+        # stays the zeros it was allocated with), not the whole band (n hb: n^1.5)
+        clear = not work.sp_on
+        if not clear:
+            for s in range(work.sp_Ai.shape[0]):
+                ab[work.sp_br[s], work.sp_bk[s]] = 0.0
         if dim == 2:  # the planar lattice written out; D x D blocks otherwise
             assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
-                     frozen, True, ab, g)
+                     frozen, True, clear, ab, g)
         else:
             assemble_nd(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
-                        frozen, True, ab, g)
+                        frozen, True, clear, ab, g)
         state.assemblies[0] += 1
         if friction:
             friction_loads(g, perm, walls, contacts)
@@ -592,9 +655,26 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         rabs_prev = rfree
         lam = 1.0
         it += 1
+        solved = False  # du computed (by conjugate gradients on the factor at hand)
+        refactor = True
         if same and res <= tol and cheap < MAX_CHEAP:
             cheap += 1  # only the correction test is left: the factor at hand will do
-        else:
+            refactor = False
+        elif krylov and _loose_particle(ab, hb, fixed, dim) >= 0:
+            # a particle without bars, or with bars along one line: a mechanism every factorisation
+            # fails on, and the conjugate gradients might not (section 2.2.3: retriangulate)
+            return NEWTON_SINGULAR, _loose_particle(ab, hb, fixed, dim), res, fref, 0.0
+        elif krylov and work.has_factor[0] and nslip == 0 and not plate:
+            constrain(ab, hb, g, fixed)  # KRYLOV_ETA: conjugate gradients on the factor at hand
+            atol = max(KRYLOV_ETA * rfree, KRYLOV_SHARE * tol * fref)
+            its = _krylov(work, ab, ndof, g, fixed, du, atol, numerics.krylov_max)
+            if its >= 0:
+                state.krylov[0] += its
+                solved = True
+                refactor = False
+            else:
+                state.krylov_failed[0] += 1
+        if refactor:
             for k in range(nslip):  # the coupling rows, read before the constraints clear them
                 w = slip_w[k]
                 p = dim * perm[slip_i[k]]
@@ -618,9 +698,10 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             same = True
             for r in range(ndof):
                 fixed_f[r] = fixed[r]
-        for r in range(ndof):
-            du[r] = 0.0 if fixed[r] else g[r]
-        _solve(work, abf, ndof, hb, du)
+        if not solved:
+            for r in range(ndof):
+                du[r] = 0.0 if fixed[r] else g[r]
+            _solve(work, abf, ndof, hb, du)
         if nslip > 0:
             _woodbury(work, abf, hb, slip_b, wbuf, du)
         dn = 0.0
@@ -902,8 +983,11 @@ def run_steps(
     off_old = np.empty(n_walls)  # the walls at the start and the end of the step
     off_new = np.empty(n_walls)
     edge_w = lattice.edge_w
-    # the factor of the tangent is kept across iterations and steps of this call (kernels.records.Work)
-    work.has_factor[0] = False
+    # the factor of the tangent is kept across iterations and steps of this call (kernels.records.Work);
+    # a sparse factor across calls too, as the preconditioner of the conjugate gradients (KRYLOV_ETA)
+    krylov = work.sp_on and numerics.krylov_max > 0
+    if not krylov:
+        work.has_factor[0] = False
     work.fixed_f[:] = False
     # the first solution of a step and its supports (taken back when the verifications return to
     # them)
@@ -1150,7 +1234,9 @@ def run_steps(
                         continue
                 break
             # section 2.2.3: a singular matrix (mechanism) -> retriangulate with a larger cut-off
-            work.has_factor[0] = False
+            # (a sparse factor left by an earlier solve stays the preconditioner of KRYLOV_ETA)
+            if not krylov:
+                work.has_factor[0] = False
             retries += 1
             state.retriangulations[0] += 1
             if retries > numerics.max_retriangulations:

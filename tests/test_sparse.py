@@ -125,11 +125,12 @@ def test_a_mechanism_is_reported_as_the_band_factor_does():
 
 
 def test_a_compaction_with_the_sparse_factor_gives_the_band_factor_s_results():
-    """The smoke scene with the sparse factor forced (``compaction.sparse_min_dof = 0``) against
-    the band: the same steps, Newton iterations and forces to the factors' round-off (measured:
-    the last piston force 0.0614803569016940 against ...1695 N; bound 1e-9 relative)."""
+    """The smoke scene with the sparse factor forced (``compaction.sparse_min_dof = 0``) and its
+    conjugate gradients off (``krylov_iterations = 0``: a factorisation at each correction, as the
+    band) against the band: the same steps, Newton iterations and forces to the factors' round-off
+    (measured: 2e-14 of the largest piston force; bound 1e-9 relative)."""
     out = []
-    for over in ({}, {"compaction.sparse_min_dof": 0}):
+    for over in ({}, {"compaction.sparse_min_dof": 0, "compaction.krylov_iterations": 0}):
         cfg = load_config(SMOKE, {"output.snapshots_at": [], **over})
         out.append(compact(cfg, pack(cfg, np.random.default_rng(0))))
     band, sparse = (r.steps for r in out)
@@ -137,3 +138,84 @@ def test_a_compaction_with_the_sparse_factor_gives_the_band_factor_s_results():
     assert (band.newton_iterations.to_numpy() == sparse.newton_iterations.to_numpy()).all()
     np.testing.assert_allclose(sparse.top_reaction_N, band.top_reaction_N, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(sparse.frac_binder, band.frac_binder, rtol=0, atol=0)
+    assert out[1].summary["krylov_iterations"] == 0
+
+
+def test_conjugate_gradients_on_the_kept_factor_meet_newton_s_tolerance():
+    """The smoke scene on the sparse path with its conjugate gradients (the default
+    ``krylov_iterations``) against the band: an inexact Newton method converges to the same
+    tolerance, not to the same round-off. Each recorded piston force within ``tol`` (1e-4) of the
+    largest one (both solutions meet ``|g| <= tol fref`` with fref the reactions: measured 3e-7 N
+    of 0.061 N, 5e-6 relative) and k0, a ratio of two such reactions, within 2 tol of its largest
+    (measured 2e-5 of 1.08); the bar types the same. And far fewer factorisations (measured 62
+    against 525, with 3,203 conjugate-gradient iterations; asserted: fewer than half)."""
+    out = []
+    for over in ({}, {"compaction.sparse_min_dof": 0}):
+        cfg = load_config(SMOKE, {"output.snapshots_at": [], **over})
+        out.append(compact(cfg, pack(cfg, np.random.default_rng(0))))
+    band, cg = (r.steps for r in out)
+    tol = cfg.compaction.tolerance
+    assert len(band) == len(cg)
+    top = np.abs(band.top_reaction_N).max()
+    assert np.abs(cg.top_reaction_N - band.top_reaction_N).max() <= tol * top
+    assert np.abs(cg.k0 - band.k0).max() <= 2 * tol * np.abs(band.k0).max()
+    np.testing.assert_array_equal(cg.frac_binder, band.frac_binder)
+    assert out[1].summary["krylov_iterations"] > 0
+    assert out[1].summary["factorisations"] < 0.5 * out[0].summary["factorisations"]
+
+
+def test_preconditioned_conjugate_gradients_against_numpy():
+    """kernels.sparse.ldl_pcg on a lattice matrix ``K1`` preconditioned with the factor of a
+    nearby ``K0`` (K1 = K0 with five edges 1e6 stiffer: contacts closing, a rank-5 change), and
+    sym_matvec against the dense product. With the exact factor (K0 itself) one iteration solves
+    it; with K0's factor for K1 at most rank + 1 = 6 in exact arithmetic (the preconditioned matrix
+    is the identity plus rank 5; measured 6), 10 allowed for round-off at a 1e6 contrast; the
+    answer within 1e-6 of numpy's, relative (a residual of 1e-6 |b| asked; measured 8e-9, the
+    round-off floor of K1's conditioning). Too few iterations: -1, never a wrong answer."""
+    from kernels.sparse import ldl_pcg, sym_matvec
+
+    x, y, tri, ab0, hb = _lattice_matrix(9)
+    ab1 = ab0.copy()
+    for e in range(5):  # five edges far stiffer: their 2 x 2 blocks along the edge
+        i, j = tri.edge_i[10 * e], tri.edge_j[10 * e]
+        d = np.array([x[j] - x[i], y[j] - y[i]])
+        d /= np.linalg.norm(d)
+        blk = 1e6 * np.outer(d, d)
+        pi, pj = 2 * tri.perm[i], 2 * tri.perm[j]
+        for a in range(2):
+            for b in range(2):
+                for r, c, v in ((pi + a, pi + b, blk[a, b]), (pj + a, pj + b, blk[a, b]),
+                                (pi + a, pj + b, -blk[a, b]), (pj + a, pi + b, -blk[a, b])):  # fmt: skip
+                    if r >= c:
+                        ab1[r, hb - (r - c)] += v
+    K1 = _dense(ab1, hb)
+    nd = K1.shape[0]
+    bad, work = _factor(tri, ab0, hb)
+    assert bad == -1
+    q = work.sp_q
+    A1 = np.array([ab1[r, k] for r, k in zip(work.sp_br, work.sp_bk, strict=True)])
+    v = np.random.default_rng(2).standard_normal(nd)
+    out = np.empty(nd)
+    sym_matvec(nd, work.sp_Ap, work.sp_Ai, A1, v[np.argsort(q)], out)
+    P = np.zeros((nd, nd))
+    P[q, np.arange(nd)] = 1.0  # band row r -> sparse row q[r]
+    np.testing.assert_allclose(out, (P @ K1 @ P.T) @ v[np.argsort(q)], rtol=1e-12, atol=1e-12 * np.abs(K1).max())
+    b = np.random.default_rng(3).standard_normal(nd)
+    bs = np.empty(nd)
+    bs[q] = b
+    ref = np.linalg.solve(K1, b)
+
+    def pcg(A, max_it):
+        xs = np.empty(nd)
+        its = ldl_pcg(nd, work.sp_Ap, work.sp_Ai, A, work.sp_Lp, work.sp_Li, work.sp_Lx, work.sp_Dinv,
+                      bs, xs, np.zeros((4, nd)), 1e-6 * np.linalg.norm(b), max_it)  # fmt: skip
+        return its, xs[q]
+
+    A0 = np.array([ab0[r, k] for r, k in zip(work.sp_br, work.sp_bk, strict=True)])
+    its, sol = pcg(A0, 5)
+    assert its == 1  # the exact preconditioner
+    assert np.linalg.norm(sol - np.linalg.solve(_dense(ab0, hb), b)) <= 1e-6 * np.linalg.norm(sol)
+    its, sol = pcg(A1, 10)
+    assert 1 < its <= 10
+    assert np.linalg.norm(sol - ref) <= 1e-6 * np.linalg.norm(ref)
+    assert pcg(A1, 1)[0] == -1
