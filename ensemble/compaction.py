@@ -40,6 +40,10 @@ __all__ = [
     "check_step_size",
 ]
 
+# A rebuilt lattice differs from the one before by a few flipped edges: the sparse factor keeps the
+# particle order of the lattice before (kernels.sparse.minimum_degree, 32 ms at 8,400 particles)
+# while the entries of L stay within this factor of those of the order when it was computed
+ORDER_SLACK = 1.2
 # recent triangulations kept for reuse when the lattice swaps back (see the REBUILD branch)
 RECENT_TRIANGULATIONS = 6
 # a triangulation taken back within this many steps of its last use predicts from its own history
@@ -179,7 +183,8 @@ class _Lattice:
     """One triangulation with what the kernel keeps per triangulation: its bars, its linear system
     and the Newton predictor's history of the steps computed with it."""
 
-    def __init__(self, n: int, tri: Triangulation, sparse_min_dof: int | None = None):
+    def __init__(self, n: int, tri: Triangulation, sparse_min_dof: int | None = None,
+                 prev: _Lattice | None = None):  # fmt: skip
         ne = max(1, len(tri.edge_i))
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
@@ -190,8 +195,21 @@ class _Lattice:
         self.tri = tri
         self.bars = R.new_bars(len(tri.edge_i))
         sparse = None
+        self.order = None  # the sparse factor's particle order, and the fill it had when computed
+        self.order_fill = 0
         if sparse_min_dof is not None and DIM * n >= sparse_min_dof and len(tri.edge_i):
-            sparse = _sparse_structure(tri, n)  # a large lattice (None: the band, as for tests)
+            # a large lattice (None: the band, as for tests); a rebuilt lattice keeps the order of
+            # the one before while its fill stays within ORDER_SLACK of a fresh order's
+            if prev is not None and prev.order is not None:
+                sparse = _sparse_structure(tri, n, prev.order)
+                if sparse[6].sum() <= ORDER_SLACK * prev.order_fill:
+                    self.order, self.order_fill = prev.order, prev.order_fill
+                else:
+                    sparse = None
+            if sparse is None:
+                self.order = minimum_degree(n, tri.edge_i, tri.edge_j)
+                sparse = _sparse_structure(tri, n, self.order)
+                self.order_fill = int(sparse[6].sum())
         self.work = R.new_work(DIM * n, tri.hb, sparse)
         # the Newton predictor's history of free increments computed with this triangulation
         # (kernels.stepper._predict), and the last step it was updated at
@@ -205,9 +223,11 @@ class _Lattice:
                 mine[:] = theirs
 
 
-def _sparse_structure(tri: Triangulation, n: int) -> tuple:
-    """The sparse factor's order and symbolic structure for one triangulation (kernels.sparse)."""
-    order = minimum_degree(n, tri.edge_i, tri.edge_j)
+def _sparse_structure(tri: Triangulation, n: int, order: np.ndarray | None = None) -> tuple:
+    """The sparse factor's symbolic structure for one triangulation in the particle order ``order``
+    (kernels.sparse; None: its own minimum-degree order)."""
+    if order is None:
+        order = minimum_degree(n, tri.edge_i, tri.edge_j)
     Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), DIM, order)
     ndof = DIM * n
     etree = np.empty(ndof, np.int64)
@@ -458,7 +478,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         break
                 else:
                     tri = triangulate(pos[:, 0], pos[:, 1])
-                    lat = _Lattice(n, tri, int(c.sparse_min_dof))
+                    lat = _Lattice(n, tri, int(c.sparse_min_dof), prev)
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:
                         recent.insert(0, lat)

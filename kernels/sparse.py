@@ -151,36 +151,90 @@ def band_pattern(edge_i, edge_j, perm, hb, dim, order):
     Particle ``i`` owns the band rows ``dim perm[i] + a``; ``order`` (:func:`minimum_degree`) puts
     particle ``order[k]`` at sparse rows ``dim k + a``. Returns ``Ap, Ai, br, bk, q``: for entry
     ``s``, ``A[Ai[s], col] = ab[br[s], bk[s]]`` (``bk = hb - (br - c)``, the band's layout, c the
-    band column); ``q[r]`` is the sparse row of band row ``r``.
+    band column); ``q[r]`` is the sparse row of band row ``r``. Rows ascend within each column.
     """
     n = len(perm)
+    edge_i = np.asarray(edge_i, np.int64)
+    edge_j = np.asarray(edge_j, np.int64)
     pos = np.empty(n, np.int64)
     pos[order] = np.arange(n)
-    q = np.empty(dim * n, np.int64)
+    # each particle's lattice neighbours, as CSR
+    deg = np.bincount(edge_i, minlength=n) + np.bincount(edge_j, minlength=n)
+    adj_p = np.zeros(n + 1, np.int64)
+    adj_p[1:] = np.cumsum(deg)
+    adj_i = np.empty(adj_p[-1], np.int64)
+    _fill_adjacency(edge_i, edge_j, adj_p, adj_i, np.zeros(n, np.int64))
+    return _band_pattern(n, dim, np.asarray(perm, np.int64), pos, np.asarray(order, np.int64), adj_p, adj_i, hb)
+
+
+@njit(cache=True)
+def _fill_adjacency(edge_i, edge_j, adj_p, adj_i, fill):
+    for e in range(edge_i.shape[0]):
+        i = edge_i[e]
+        j = edge_j[e]
+        adj_i[adj_p[i] + fill[i]] = j
+        fill[i] += 1
+        adj_i[adj_p[j] + fill[j]] = i
+        fill[j] += 1
+
+
+@njit(cache=True)
+def _band_pattern(n, dim, perm, pos, order, adj_p, adj_i, hb):
+    """:func:`band_pattern` on the adjacency ``(adj_p, adj_i)``: for the particle at each sparse
+    position, its neighbours earlier in the order (and itself), by position."""
+    ndof = dim * n
+    q = np.empty(ndof, np.int64)
     for i in range(n):
         for a in range(dim):
             q[dim * perm[i] + a] = dim * pos[i] + a
-    # particle pairs: each particle with itself and its lattice neighbours
-    pi = np.concatenate([np.arange(n), edge_i, edge_j])
-    pj = np.concatenate([np.arange(n), edge_j, edge_i])
-    a_ = np.repeat(np.arange(dim), dim)
-    b_ = np.tile(np.arange(dim), dim)
-    rb = (dim * perm[pi])[:, None] + a_[None, :]  # band rows and columns of every block entry
-    cb = (dim * perm[pj])[:, None] + b_[None, :]
-    rb, cb = rb.ravel(), cb.ravel()
-    keep = rb >= cb  # the lower band holds row >= column
-    rb, cb = rb[keep], cb[keep]
-    rs, cs = q[rb], q[cb]
-    row = np.minimum(rs, cs)  # upper triangle in the sparse order
-    col = np.maximum(rs, cs)
-    key = np.unique(col * (dim * n) + row, return_index=True)[1]
-    row, col, rb, cb = row[key], col[key], rb[key], cb[key]
-    order_s = np.lexsort((row, col))
-    row, col, rb, cb = row[order_s], col[order_s], rb[order_s], cb[order_s]
-    Ap = np.zeros(dim * n + 1, np.int64)
-    np.add.at(Ap, col + 1, 1)
-    Ap = np.cumsum(Ap)
-    return Ap, row.astype(np.int64), rb.astype(np.int64), (hb - (rb - cb)).astype(np.int64), q
+    # entries: for the column particle j, every neighbour i with pos[i] < pos[j] contributes dim x dim,
+    # j itself the upper triangle of its block
+    m = 0
+    for j in range(n):
+        for p in range(adj_p[j], adj_p[j + 1]):
+            if pos[adj_i[p]] < pos[j]:
+                m += dim * dim
+    m += n * (dim * (dim + 1) // 2)
+    Ap = np.zeros(ndof + 1, np.int64)
+    Ai = np.empty(m, np.int64)
+    br = np.empty(m, np.int64)
+    bk = np.empty(m, np.int64)
+    nb = np.empty(adj_p[n] - adj_p[0] + 1, np.int64)
+    s = 0
+    for k in range(n):  # the sparse column block of the particle at position k
+        j = order[k]
+        c = 0
+        for p in range(adj_p[j], adj_p[j + 1]):
+            if pos[adj_i[p]] < k:
+                nb[c] = adj_i[p]
+                c += 1
+        nbs = nb[:c]
+        keys = np.empty(c, np.int64)
+        for t in range(c):
+            keys[t] = pos[nbs[t]]
+        srt = np.argsort(keys)
+        for b in range(dim):
+            col_band = dim * perm[j] + b
+            for t in range(c):
+                i = nbs[srt[t]]
+                for a in range(dim):
+                    Ai[s] = dim * pos[i] + a
+                    rb = dim * perm[i] + a
+                    hi = rb if rb > col_band else col_band
+                    lo = col_band if rb > col_band else rb
+                    br[s] = hi
+                    bk[s] = hb - (hi - lo)
+                    s += 1
+            for a in range(b + 1):  # its own block, the upper triangle
+                Ai[s] = dim * k + a
+                rb = dim * perm[j] + a
+                hi = rb if rb > col_band else col_band
+                lo = col_band if rb > col_band else rb
+                br[s] = hi
+                bk[s] = hb - (hi - lo)
+                s += 1
+            Ap[dim * k + b + 1] = s
+    return Ap, Ai, br, bk, q
 
 
 @njit(cache=True)

@@ -988,7 +988,7 @@ def run_steps(
     krylov = work.sp_on and numerics.krylov_max > 0
     if not krylov:
         work.has_factor[0] = False
-    work.fixed_f[:] = False
+        work.fixed_f[:] = False
     # the first solution of a step and its supports (taken back when the verifications return to
     # them)
     u1 = np.empty((n, dim))

@@ -843,3 +843,37 @@ def contact_lengths(d_mm, r1_mm, r2_mm):
     for k in np.ndindex(d.shape):
         lc[k], _, capped[k] = binder_contact(float(d[k]), float(r1[k]), float(r2[k]))
     return lc, capped
+
+
+def naive_band_pattern(edge_i, edge_j, perm, hb, dim, order):
+    """The sparse pattern of kernels.sparse.band_pattern by whole-array numpy (sort and unique over
+    every block entry of every particle pair): the reference of its compiled loops.
+    """
+    n = len(perm)
+    pos = np.empty(n, np.int64)
+    pos[order] = np.arange(n)
+    q = np.empty(dim * n, np.int64)
+    for i in range(n):
+        for a in range(dim):
+            q[dim * perm[i] + a] = dim * pos[i] + a
+    # particle pairs: each particle with itself and its lattice neighbours
+    pi = np.concatenate([np.arange(n), edge_i, edge_j])
+    pj = np.concatenate([np.arange(n), edge_j, edge_i])
+    a_ = np.repeat(np.arange(dim), dim)
+    b_ = np.tile(np.arange(dim), dim)
+    rb = (dim * perm[pi])[:, None] + a_[None, :]  # band rows and columns of every block entry
+    cb = (dim * perm[pj])[:, None] + b_[None, :]
+    rb, cb = rb.ravel(), cb.ravel()
+    keep = rb >= cb  # the lower band holds row >= column
+    rb, cb = rb[keep], cb[keep]
+    rs, cs = q[rb], q[cb]
+    row = np.minimum(rs, cs)  # upper triangle in the sparse order
+    col = np.maximum(rs, cs)
+    key = np.unique(col * (dim * n) + row, return_index=True)[1]
+    row, col, rb, cb = row[key], col[key], rb[key], cb[key]
+    order_s = np.lexsort((row, col))
+    row, col, rb, cb = row[order_s], col[order_s], rb[order_s], cb[order_s]
+    Ap = np.zeros(dim * n + 1, np.int64)
+    np.add.at(Ap, col + 1, 1)
+    Ap = np.cumsum(Ap)
+    return Ap, row.astype(np.int64), rb.astype(np.int64), (hb - (rb - cb)).astype(np.int64), q

@@ -16,9 +16,10 @@ from ensemble.config import load_config
 from ensemble.lattice import triangulate
 from ensemble.packing import pack
 from kernels.records import new_work
-from kernels.sparse import minimum_degree
+from kernels.sparse import band_pattern, minimum_degree
 from kernels.stepper import _factor as _factor_band
 from kernels.stepper import _solve
+from tests.naive import naive_band_pattern
 
 SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
 
@@ -219,3 +220,17 @@ def test_preconditioned_conjugate_gradients_against_numpy():
     assert 1 < its <= 10
     assert np.linalg.norm(sol - ref) <= 1e-6 * np.linalg.norm(ref)
     assert pcg(A1, 1)[0] == -1
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_compiled_pattern_is_the_numpy_reference_s(dim):
+    """kernels.sparse.band_pattern's loops against tests/naive.py's whole-array version (sort and
+    unique over every block entry), entry for entry: the same integers, so the same factor."""
+    x, y, tri, ab, hb = _lattice_matrix(12)
+    n = len(x)
+    order = minimum_degree(n, tri.edge_i, tri.edge_j)
+    hb_d = dim * (hb + 1) // 2 + dim  # a band wide enough for D x D blocks of this lattice
+    mine = band_pattern(tri.edge_i, tri.edge_j, tri.perm, hb_d, dim, order)
+    ref = naive_band_pattern(tri.edge_i, tri.edge_j, tri.perm, hb_d, dim, order)
+    for a, b in zip(mine, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
