@@ -24,6 +24,7 @@ import math
 import resource
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +55,9 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
                        "scene.height_mm": 30.0, "compaction.displacement_mm": 10 * dt})  # fmt: skip
     compact(warm, pack(warm, make_rng(realization_seed(warm.ensemble.seed, "", seed))))
     packing = pack(cfg, make_rng(realization_seed(cfg.ensemble.seed, "", seed)))
+    cpu = time.process_time()  # the process's CPU time: less moved than wall time by a shared host
     res = compact(cfg, packing)
+    cpu = time.process_time() - cpu
     s = res.summary
     steps = s["steps"]
     out = {
@@ -62,6 +65,8 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
         "particles": len(packing),
         "steps": steps,
         "us_per_step": s["compaction_wall_s"] / steps * 1e6,
+        "cpu_us_per_step": cpu / steps * 1e6,
+        "krylov_per_step": s.get("krylov_iterations", 0) / steps,
         "newton_per_step": s["newton_iterations"] / steps,
         "factorisations_per_step": s["factorisations"] / steps,
         "assemblies_per_step": s["assemblies"] / steps,
@@ -87,7 +92,6 @@ def sparse_costs(packing) -> tuple[float, float]:
     """Best-of-5 time [s] of one sparse factorisation (gather included) and one solve of the
     packing's tangent, through the stepper's own path (ensemble.compaction._sparse_structure,
     kernels.stepper._factor and _solve) as it runs above sparse_min_dof."""
-    import time
 
     from fill_orderings import tangent
 
@@ -136,8 +140,9 @@ def main() -> None:
         row = json.loads(done.stdout.strip().splitlines()[-1])
         rows.append(row)
         print(
-            f"{row['width_mm']:5.0f} mm  {row['particles']:6d} particles  {row['us_per_step']:10.0f} us a step  "
-            f"Newton {row['newton_per_step']:.2f}  factorisations {row['factorisations_per_step']:.2f}  "
+            f"{row['width_mm']:5.0f} mm  {row['particles']:6d} particles  {row['us_per_step']:10.0f} us a step "
+            f"(CPU {row['cpu_us_per_step']:.0f})  Newton {row['newton_per_step']:.2f}  "
+            f"factorisations {row['factorisations_per_step']:.2f}  CG {row['krylov_per_step']:.1f}  "
             f"peak {row['peak_rss_mb']:.0f} MB",
             flush=True,
         )

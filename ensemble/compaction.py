@@ -44,6 +44,8 @@ __all__ = [
 # particle order of the lattice before (kernels.sparse.minimum_degree, 32 ms at 8,400 particles)
 # while the entries of L stay within this factor of those of the order when it was computed
 ORDER_SLACK = 1.2
+# extra columns of a shared band buffer (_Bands): the half-band of a rebuilt lattice varies by a few
+BAND_SLACK = 16
 # recent triangulations kept for reuse when the lattice swaps back (see the REBUILD branch)
 RECENT_TRIANGULATIONS = 6
 # a triangulation taken back within this many steps of its last use predicts from its own history
@@ -184,7 +186,7 @@ class _Lattice:
     and the Newton predictor's history of the steps computed with it."""
 
     def __init__(self, n: int, tri: Triangulation, sparse_min_dof: int | None = None,
-                 prev: _Lattice | None = None):  # fmt: skip
+                 prev: _Lattice | None = None, bands: _Bands | None = None):  # fmt: skip
         ne = max(1, len(tri.edge_i))
         # each edge's last binder redistribution (distance, angle, d-derivative): the start of
         # its next angle solve (kernels.assembly.assemble)
@@ -210,17 +212,46 @@ class _Lattice:
                 self.order = minimum_degree(n, tri.edge_i, tri.edge_j)
                 sparse = _sparse_structure(tri, n, self.order)
                 self.order_fill = int(sparse[6].sum())
-        self.work = R.new_work(DIM * n, tri.hb, sparse)
+        shared = bands.get(DIM * n, int(tri.hb)) if sparse is not None and bands is not None else None
+        self.work = R.new_work(DIM * n, tri.hb, sparse, shared)
         # the Newton predictor's history of free increments computed with this triangulation
         # (kernels.stepper._predict), and the last step it was updated at
         self.predictor = R.new_predictor(S.N_PRED_HISTORY, n, DIM)
         self.last_step = -1
+
+    def leave(self) -> None:
+        """Before another lattice takes over: zero this one's entries of the band buffers, which a
+        sparse lattice shares with the others (_Bands; kernels.stepper._newton clears only its own
+        pattern before each assembly)."""
+        w = self.work
+        if w.sp_on:
+            w.ab[w.sp_br, w.sp_bk] = 0.0
+            w.abf[w.sp_br, w.sp_bk] = 0.0
 
     def take_history(self, other: _Lattice, step: int) -> None:
         """Start from ``other``'s predictor history unless this one's is recent (PRED_MEMORY)."""
         if self.last_step < 0 or step - self.last_step > PRED_MEMORY:
             for mine, theirs in zip(self.predictor, other.predictor, strict=True):
                 mine[:] = theirs
+
+
+class _Bands:
+    """The two band buffers (kernels.records.Work.ab, .abf) that the sparse lattices of one
+    compaction share: a lattice reads and writes only its pattern there, and zeroes it when another
+    takes over (_Lattice.leave), so the rest stays zero. Without it each rebuild allocated and
+    touched two bands of ``2n (hb + 1)`` doubles (144 MB at 8,400 particles) and every kept recent
+    lattice held its own pair. A lattice with a wider band gets new buffers (with BAND_SLACK more
+    columns); the ones before keep theirs."""
+
+    def __init__(self) -> None:
+        self.ab: np.ndarray | None = None
+        self.abf: np.ndarray | None = None
+
+    def get(self, ndof: int, hb: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.ab is None or self.ab.shape[0] != ndof or self.ab.shape[1] < hb + 1:
+            self.ab = np.zeros((ndof, hb + 1 + BAND_SLACK))
+            self.abf = np.zeros((ndof, hb + 1 + BAND_SLACK))
+        return self.ab, self.abf
 
 
 def _sparse_structure(tri: Triangulation, n: int, order: np.ndarray | None = None) -> tuple:
@@ -349,7 +380,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []
     tri = triangulate(pos[:, 0], pos[:, 1])
-    lat = _Lattice(n, tri, int(c.sparse_min_dof))
+    bands = _Bands()
+    lat = _Lattice(n, tri, int(c.sparse_min_dof), bands=bands)
     recent = [] if tri.always_rebuild else [lat]
     switches = 0
     state.rebuilt[0] = 1
@@ -473,12 +505,14 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                     t_old = old.tri
                     if k > 0 and delaunay_still_valid(pos, t_old.triangles, t_old.quads, t_old.hull, scale):
                         recent.insert(0, recent.pop(k))
+                        prev.leave()
                         lat = old
                         switches += 1
                         break
                 else:
                     tri = triangulate(pos[:, 0], pos[:, 1])
-                    lat = _Lattice(n, tri, int(c.sparse_min_dof), prev)
+                    prev.leave()
+                    lat = _Lattice(n, tri, int(c.sparse_min_dof), prev, bands)
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:
                         recent.insert(0, lat)

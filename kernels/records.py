@@ -339,9 +339,11 @@ def new_bars(n_edges: int) -> Bars:
     )
 
 
-def new_work(ndof: int, hb: int, sparse=None) -> Work:
+def new_work(ndof: int, hb: int, sparse=None, bands=None) -> Work:
     """The linear system's buffers; ``sparse``: ``(Ap, Ai, br, bk, q, etree, Lnz)`` of
-    kernels.sparse for a large lattice (None: the band factor)."""
+    kernels.sparse for a large lattice (None: the band factor); ``bands``: ``(ab, abf)``, zero
+    band buffers of at least ``hb + 1`` columns to use instead of new ones (the kernels index them
+    with the lattice's ``hb``)."""
     i1 = np.zeros(1, np.int64)
     f1 = np.zeros(1)
     if sparse is None:
@@ -362,9 +364,11 @@ def new_work(ndof: int, hb: int, sparse=None) -> Work:
                   sp_etree=etree, sp_iw=np.zeros(3 * ndof, np.int64),
                   sp_bw=np.zeros(ndof, np.bool_), sp_fw=np.zeros(ndof), sp_x=np.zeros(ndof),
                   sp_cg=np.zeros((4, ndof)))  # fmt: skip
+    if bands is None:  # zeros: a sparse lattice's band is cleared on its pattern only
+        bands = (np.zeros((ndof, hb + 1)), np.zeros((ndof, hb + 1)))
     return Work(
-        ab=np.zeros((ndof, hb + 1)),
-        abf=np.zeros((ndof, hb + 1)),  # zeros: a sparse lattice's band is cleared on its pattern only
+        ab=bands[0],
+        abf=bands[1],
         first=np.zeros(ndof, np.int64),
         g=np.zeros(ndof),
         du=np.zeros(ndof),

@@ -140,6 +140,9 @@ def test_a_compaction_with_the_sparse_factor_gives_the_band_factor_s_results():
     np.testing.assert_allclose(sparse.top_reaction_N, band.top_reaction_N, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(sparse.frac_binder, band.frac_binder, rtol=0, atol=0)
     assert out[1].summary["krylov_iterations"] == 0
+    # through rebuilds and a reuse of a recent lattice (16 and 1): the band buffers that the sparse
+    # lattices share (ensemble.compaction._Bands) hold only the current lattice's entries
+    assert out[1].summary["rebuilds"] > 0 and out[1].summary["triangulation_reuses"] > 0
 
 
 def test_conjugate_gradients_on_the_kept_factor_meet_newton_s_tolerance():
