@@ -50,10 +50,13 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
     if sparse_min_dof is not None:
         over["compaction.sparse_min_dof"] = sparse_min_dof
     cfg = load_config(ROOT / "configs" / "paper-section4.toml", over)
-    # warm the JIT cache (compile or load) on the smallest box, outside the timing
-    warm = load_config(ROOT / "configs" / "paper-section4.toml", {**over, "scene.width_mm": 30.0,
-                       "scene.height_mm": 30.0, "compaction.displacement_mm": 10 * dt})  # fmt: skip
-    compact(warm, pack(warm, make_rng(realization_seed(warm.ensemble.seed, "", seed))))
+    # warm the JIT cache (compile or load) on a small box, outside the timing: the band path and
+    # the sparse one (forced: the small box is below sparse_min_dof)
+    for smd in (None, 0):
+        extra = {} if smd is None else {"compaction.sparse_min_dof": smd}
+        warm = load_config(ROOT / "configs" / "paper-section4.toml", {**over, "scene.width_mm": 30.0,
+                           "scene.height_mm": 30.0, "compaction.displacement_mm": 10 * dt, **extra})  # fmt: skip
+        compact(warm, pack(warm, make_rng(realization_seed(warm.ensemble.seed, "", seed))))
     packing = pack(cfg, make_rng(realization_seed(cfg.ensemble.seed, "", seed)))
     cpu = time.process_time()  # the process's CPU time: less moved than wall time by a shared host
     res = compact(cfg, packing)

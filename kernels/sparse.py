@@ -215,24 +215,14 @@ def _band_pattern(n, dim, perm, pos, order, adj_p, adj_i, hb):
         srt = np.argsort(keys)
         for b in range(dim):
             col_band = dim * perm[j] + b
-            for t in range(c):
-                i = nbs[srt[t]]
-                for a in range(dim):
+            for t in range(c + 1):  # the earlier neighbours, then the particle's own block
+                i = nbs[srt[t]] if t < c else j
+                for a in range(dim if t < c else b + 1):  # its own: the upper triangle
                     Ai[s] = dim * pos[i] + a
-                    rb = dim * perm[i] + a
-                    hi = rb if rb > col_band else col_band
-                    lo = col_band if rb > col_band else rb
-                    br[s] = hi
-                    bk[s] = hb - (hi - lo)
+                    rb = dim * perm[i] + a  # the entry's place in the lower band
+                    br[s] = max(rb, col_band)
+                    bk[s] = hb - abs(rb - col_band)
                     s += 1
-            for a in range(b + 1):  # its own block, the upper triangle
-                Ai[s] = dim * k + a
-                rb = dim * perm[j] + a
-                hi = rb if rb > col_band else col_band
-                lo = col_band if rb > col_band else rb
-                br[s] = hi
-                bk[s] = hb - (hi - lo)
-                s += 1
             Ap[dim * k + b + 1] = s
     return Ap, Ai, br, bk, q
 

@@ -38,18 +38,23 @@ def _lattice_matrix(n_side=9, contrast=1.0, seed=0):
     ab = np.zeros((2 * n, hb + 1))
     k = np.exp(rng.uniform(0.0, np.log(contrast), len(tri.edge_i))) if contrast > 1 else np.ones(len(tri.edge_i))
     for e, (i, j) in enumerate(zip(tri.edge_i, tri.edge_j, strict=True)):
-        d = np.array([x[j] - x[i], y[j] - y[i]])
-        d /= np.linalg.norm(d)
-        blk = k[e] * np.outer(d, d) + 1e-3 * np.eye(2)  # the virtual bars' kv, every direction
-        pi, pj = 2 * tri.perm[i], 2 * tri.perm[j]
-        for a in range(2):
-            for b in range(2):
-                for r, c, v in ((pi + a, pi + b, blk[a, b]), (pj + a, pj + b, blk[a, b]),
-                                (pi + a, pj + b, -blk[a, b]), (pj + a, pi + b, -blk[a, b])):  # fmt: skip
-                    if r >= c:
-                        ab[r, hb - (r - c)] += v
+        _add_bar(ab, hb, tri, x, y, i, j, k[e], 1e-3)  # kv = 1e-3: the virtual bars', every direction
     ab[:, hb] += 1e-3  # supports' springs: no rigid-body mode (the walls hold the packing)
     return x, y, tri, ab, hb
+
+
+def _add_bar(ab, hb, tri, x, y, i, j, k, kv):
+    """Add the bar i-j's 2 x 2 blocks ``k n n^T + kv I`` (n its direction) to the lower band ``ab``."""
+    d = np.array([x[j] - x[i], y[j] - y[i]])
+    d /= np.linalg.norm(d)
+    blk = k * np.outer(d, d) + kv * np.eye(2)
+    pi, pj = 2 * tri.perm[i], 2 * tri.perm[j]
+    for a in range(2):
+        for b in range(2):
+            for r, c, v in ((pi + a, pi + b, blk[a, b]), (pj + a, pj + b, blk[a, b]),
+                            (pi + a, pj + b, -blk[a, b]), (pj + a, pi + b, -blk[a, b])):  # fmt: skip
+                if r >= c:
+                    ab[r, hb - (r - c)] += v
 
 
 def _factor(tri, ab, hb):
@@ -181,17 +186,7 @@ def test_preconditioned_conjugate_gradients_against_numpy():
     x, y, tri, ab0, hb = _lattice_matrix(9)
     ab1 = ab0.copy()
     for e in range(5):  # five edges far stiffer: their 2 x 2 blocks along the edge
-        i, j = tri.edge_i[10 * e], tri.edge_j[10 * e]
-        d = np.array([x[j] - x[i], y[j] - y[i]])
-        d /= np.linalg.norm(d)
-        blk = 1e6 * np.outer(d, d)
-        pi, pj = 2 * tri.perm[i], 2 * tri.perm[j]
-        for a in range(2):
-            for b in range(2):
-                for r, c, v in ((pi + a, pi + b, blk[a, b]), (pj + a, pj + b, blk[a, b]),
-                                (pi + a, pj + b, -blk[a, b]), (pj + a, pi + b, -blk[a, b])):  # fmt: skip
-                    if r >= c:
-                        ab1[r, hb - (r - c)] += v
+        _add_bar(ab1, hb, tri, x, y, tri.edge_i[10 * e], tri.edge_j[10 * e], 1e6, 0.0)
     K1 = _dense(ab1, hb)
     nd = K1.shape[0]
     bad, work = _factor(tri, ab0, hb)
