@@ -252,8 +252,10 @@ def ldl_pcg(n, Ap, Ai, Ax, Lp, Li, Lx, Dinv, b, x, cg, atol, max_it):
     Linear Systems, 2nd ed., SIAM 2003, Algorithm 9.1). ``A`` is the upper triangle ``(Ap, Ai, Ax)``
     (symmetric positive definite), ``cg`` (4, n) work space; ``x`` starts at 0.
 
-    Returns the iterations that brought ``|b - A x|`` to ``atol`` or below, or -1 if ``max_it`` did
-    not (or a direction of non-positive curvature showed: ``A`` is not positive definite).
+    Returns the iterations that brought ``|b - A x|`` (the true residual, recomputed when the
+    recurrence's meets ``atol``) to ``atol`` or below, or -1 if ``max_it`` did not, the true
+    residual did not follow the recurrence's, or a direction of non-positive curvature showed
+    (``A`` is not positive definite).
     """
     r = cg[0]
     z = cg[1]
@@ -287,7 +289,13 @@ def ldl_pcg(n, Ap, Ai, Ax, Lp, Li, Lx, Dinv, b, x, cg, atol, max_it):
             r[i] -= alpha * q[i]
             rr += r[i] * r[i]
         if np.sqrt(rr) <= atol:
-            return it
+            # the recurrence's residual drifts from the true one by round-off times the condition
+            # number (1e-5 against 1e-6 asked at a 1e9 stiffness spread): accept on the true one
+            sym_matvec(n, Ap, Ai, Ax, x, q)
+            rt = 0.0
+            for i in range(n):
+                rt += (b[i] - q[i]) ** 2
+            return it if np.sqrt(rt) <= atol else -1
         for i in range(n):
             z[i] = r[i]
         ldl_solve(n, Lp, Li, Lx, Dinv, z)

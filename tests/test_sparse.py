@@ -173,20 +173,24 @@ def test_conjugate_gradients_on_the_kept_factor_meet_newton_s_tolerance():
     assert out[1].summary["factorisations"] < 0.5 * out[0].summary["factorisations"]
 
 
-def test_preconditioned_conjugate_gradients_against_numpy():
+@pytest.mark.parametrize("contrast, stiff", [(1.0, 1e6), (1e9, 1e6), (1e9, 1e10)])
+def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
     """kernels.sparse.ldl_pcg on a lattice matrix ``K1`` preconditioned with the factor of a
-    nearby ``K0`` (K1 = K0 with five edges 1e6 stiffer: contacts closing, a rank-5 change), and
-    sym_matvec against the dense product. With the exact factor (K0 itself) one iteration solves
-    it; with K0's factor for K1 at most rank + 1 = 6 in exact arithmetic (the preconditioned matrix
-    is the identity plus rank 5; measured 6), 10 allowed for round-off at a 1e6 contrast; the
-    answer within 1e-6 of numpy's, relative (a residual of 1e-6 |b| asked; measured 8e-9, the
-    round-off floor of K1's conditioning). Too few iterations: -1, never a wrong answer."""
+    nearby ``K0`` (K1 = K0 with five edges ``stiff`` stiffer: contacts closing, a rank-5 change),
+    on lattices of edge stiffnesses spread over ``contrast`` (docs/robustness.md), and sym_matvec
+    against the dense product. With the exact factor (K0 itself) one iteration solves it (at a
+    spread of 1e9, cond 2e12, even the direct solve's residual is above 1e-6 |b|: refused). With K0's
+    factor for K1: at most rank + 1 = 6 iterations in exact arithmetic (the preconditioned matrix is
+    the identity plus rank 5; measured 6 at contrast 1), 10 allowed for round-off. Whatever it
+    returns, an answer is never wrong: either -1 (the stepper then factors K1) or the true
+    residual ``|K1 x - b|`` within the 1e-6 |b| asked (at contrast 1e9 the recurrence's residual
+    met it while the true one was 1e-5: refused; at 1e10 more stiff no convergence: -1)."""
     from kernels.sparse import ldl_pcg, sym_matvec
 
-    x, y, tri, ab0, hb = _lattice_matrix(9)
+    x, y, tri, ab0, hb = _lattice_matrix(9, contrast)
     ab1 = ab0.copy()
     for e in range(5):  # five edges far stiffer: their 2 x 2 blocks along the edge
-        _add_bar(ab1, hb, tri, x, y, tri.edge_i[10 * e], tri.edge_j[10 * e], 1e6, 0.0)
+        _add_bar(ab1, hb, tri, x, y, tri.edge_i[10 * e], tri.edge_j[10 * e], stiff, 0.0)
     K1 = _dense(ab1, hb)
     nd = K1.shape[0]
     bad, work = _factor(tri, ab0, hb)
@@ -202,21 +206,25 @@ def test_preconditioned_conjugate_gradients_against_numpy():
     b = np.random.default_rng(3).standard_normal(nd)
     bs = np.empty(nd)
     bs[q] = b
-    ref = np.linalg.solve(K1, b)
+    atol = 1e-6 * np.linalg.norm(b)
 
     def pcg(A, max_it):
         xs = np.empty(nd)
         its = ldl_pcg(nd, work.sp_Ap, work.sp_Ai, A, work.sp_Lp, work.sp_Li, work.sp_Lx, work.sp_Dinv,
-                      bs, xs, np.zeros((4, nd)), 1e-6 * np.linalg.norm(b), max_it)  # fmt: skip
+                      bs, xs, np.zeros((4, nd)), atol, max_it)  # fmt: skip
         return its, xs[q]
 
     A0 = np.array([ab0[r, k] for r, k in zip(work.sp_br, work.sp_bk, strict=True)])
-    its, sol = pcg(A0, 5)
-    assert its == 1  # the exact preconditioner
-    assert np.linalg.norm(sol - np.linalg.solve(_dense(ab0, hb), b)) <= 1e-6 * np.linalg.norm(sol)
+    its, sol = pcg(A0, 5)  # the exact preconditioner: one iteration, if its answer meets atol at all
+    assert its == 1 or (contrast > 1.0 and its == -1)  # a direct solve's residual is eps cond(K0) |b|
+    if its == 1:
+        assert np.linalg.norm(_dense(ab0, hb) @ sol - b) <= atol
     its, sol = pcg(A1, 10)
-    assert 1 < its <= 10
-    assert np.linalg.norm(sol - ref) <= 1e-6 * np.linalg.norm(ref)
+    assert its == -1 or (1 < its <= 10 and np.linalg.norm(K1 @ sol - b) <= atol)
+    if contrast == 1.0:
+        assert its > 0  # the well-conditioned case converges
+        # and the answer: a residual of 1e-6 |b| gives 8e-9 of numpy's solution (K1's conditioning)
+        assert np.linalg.norm(sol - np.linalg.solve(K1, b)) <= 1e-6 * np.linalg.norm(sol)
     assert pcg(A1, 1)[0] == -1
 
 
