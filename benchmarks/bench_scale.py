@@ -77,13 +77,18 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
     }
     if split:
         u = unit_costs(cfg, packing.x_mm, packing.y_mm, packing.r_core_mm, packing.r_mm)
+        cg = 0.0
         if 2 * len(packing) >= cfg.compaction.sparse_min_dof:  # the run factored sparse: time that
-            u["factor"], u["solve"] = sparse_costs(packing)
+            u["factor"], u["solve"], matvec = sparse_costs(packing)
+            # the conjugate gradients' iterations, the fallbacks' included (krylov_iterations each)
+            its = s["krylov_iterations"] + s["krylov_fallbacks"] * cfg.compaction.krylov_iterations
+            cg = its / steps * (u["solve"] + matvec)
         parts = {
             "triangulation check": u["check"],
             "bar laws + assembly": s["assemblies"] / steps * u["assemble"],
             "factorisation": s["factorisations"] / steps * u["factor"],
             "solve": s["newton_iterations"] / steps * u["solve"],
+            "conjugate gradients": cg,
         }
         parts["rest"] = max(0.0, s["compaction_wall_s"] / steps - sum(parts.values()))
         out["split_us"] = {k: v * 1e6 for k, v in parts.items()}
@@ -91,24 +96,28 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
     return out
 
 
-def sparse_costs(packing) -> tuple[float, float]:
-    """Best-of-5 time [s] of one sparse factorisation (gather included) and one solve of the
-    packing's tangent, through the stepper's own path (ensemble.compaction._sparse_structure,
-    kernels.stepper._factor and _solve) as it runs above sparse_min_dof."""
+def sparse_costs(packing) -> tuple[float, float, float]:
+    """Best-of-5 time [s] of one sparse factorisation (gather included), one solve and one product
+    with the tangent (a conjugate-gradient iteration is a solve and a product) of the packing's
+    tangent, through the stepper's own path (ensemble.compaction._sparse_structure,
+    kernels.stepper._factor and _solve, kernels.sparse.sym_matvec) as it runs above sparse_min_dof."""
 
     from fill_orderings import tangent
 
     from ensemble.compaction import _sparse_structure
     from ensemble.lattice import triangulate
     from kernels.records import new_work
+    from kernels.sparse import sym_matvec
     from kernels.stepper import _factor, _solve
 
     ab, hb, n = tangent(float(packing.width_mm))
     nd = 2 * n
     work = new_work(nd, hb, _sparse_structure(triangulate(packing.x_mm, packing.y_mm), n))
     x = np.ones(nd)
+    y = np.empty(nd)
     best = []
-    for f in (lambda: _factor(work, ab, nd, hb, 2), lambda: _solve(work, ab, nd, hb, x)):
+    for f in (lambda: _factor(work, ab, nd, hb, 2), lambda: _solve(work, ab, nd, hb, x),
+              lambda: sym_matvec(nd, work.sp_Ap, work.sp_Ai, work.sp_Ax, x, y)):  # fmt: skip
         f()
         ts = []
         for _ in range(5):
@@ -116,7 +125,7 @@ def sparse_costs(packing) -> tuple[float, float]:
             f()
             ts.append(time.perf_counter() - t)
         best.append(min(ts))
-    return best[0], best[1]
+    return best[0], best[1], best[2]
 
 
 def main() -> None:
