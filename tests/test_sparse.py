@@ -240,3 +240,24 @@ def test_the_compiled_pattern_is_the_numpy_reference_s(dim):
     ref = naive_band_pattern(tri.edge_i, tri.edge_j, tri.perm, hb_d, dim, order)
     for a, b in zip(mine, ref, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_simulate_reports_the_sparse_solves(tmp_path):
+    """``ensemble simulate`` on the sparse path says how its corrections were solved, with the
+    counts of runs.parquet; on the band (the smoke scene's default) it says nothing of them."""
+    import pandas as pd
+    from click.testing import CliRunner
+
+    from ensemble.cli import main
+
+    base = ["simulate", str(SMOKE), "--no-progress", "--set", "compaction.displacement_mm=1.0"]
+    res = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "band")])
+    assert res.exit_code == 0, res.output
+    assert "conjugate-gradient" not in res.output
+    out = tmp_path / "sparse"
+    res = CliRunner().invoke(main, [*base, "--out", str(out), "--set", "compaction.sparse_min_dof=0"])
+    assert res.exit_code == 0, res.output
+    r = pd.read_parquet(out / "runs.parquet").iloc[0]
+    assert r.krylov_iterations > 0
+    assert (f"{r.factorisations} factorisations, {r.krylov_iterations} conjugate-gradient iterations "
+            f"on a kept factor, {r.krylov_fallbacks} solves refactored") in res.output  # fmt: skip

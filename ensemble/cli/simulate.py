@@ -111,6 +111,12 @@ def command(
         + (f", {run['rejected_steps']} steps refused for their error (adaptive, tolerance "
            f"{cfg.compaction.step_tolerance:g})" if cfg.compaction.adaptive else "")
     )
+    if run.get("krylov_iterations", 0) or run.get("krylov_fallbacks", 0):
+        click.echo(
+            f"  linear solves (sparse factor, compaction.sparse_min_dof): {run['factorisations']} "
+            f"factorisations, {run['krylov_iterations']} conjugate-gradient iterations on a kept factor, "
+            f"{run['krylov_fallbacks']} solves refactored after compaction.krylov_iterations"
+        )
     if "held_load_N" in run:
         held = ", ".join(
             f"{f:.4g} N: {d:.3%}" for f, d in zip(run["held_load_N"], run["held_compaction_degree"], strict=True)
