@@ -118,6 +118,9 @@ def test_bad_config_through_the_cli(tmp_path, command, name, edit, key, value):
         ("materials.binder_E_MPa=true", "materials.binder_E_MPa"),
         ("compaction.gravity_ramp_s=-0.5", "compaction.gravity_ramp_s"),
         ("compaction.gravity_ramp_s=nan", "compaction.gravity_ramp_s"),
+        ("compaction.krylov_iterations=-1", "compaction.krylov_iterations"),
+        ("compaction.krylov_iterations=2.5", "compaction.krylov_iterations"),
+        ("compaction.sparse_min_dof=-3", "compaction.sparse_min_dof"),
     ],
 )
 def test_bad_override_exits_2(override, key):
