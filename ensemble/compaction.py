@@ -501,17 +501,16 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                 # Each triangulation keeps the predictor history of the steps computed with it:
                 # a lattice that flips back starts from the increments of its own bars.
                 prev = lat
+                prev.leave()  # another lattice takes over, a recent one or a new one
                 for k, old in enumerate(recent):
                     t_old = old.tri
                     if k > 0 and delaunay_still_valid(pos, t_old.triangles, t_old.quads, t_old.hull, scale):
                         recent.insert(0, recent.pop(k))
-                        prev.leave()
                         lat = old
                         switches += 1
                         break
                 else:
                     tri = triangulate(pos[:, 0], pos[:, 1])
-                    prev.leave()
                     lat = _Lattice(n, tri, int(c.sparse_min_dof), prev, bands)
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:

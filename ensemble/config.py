@@ -149,7 +149,7 @@ class CompactionConfig:
     # a minimum-degree order instead of the band (kernels.sparse; docs/performance.md, Scale)
     sparse_min_dof: int = 400
     # with the sparse factor, conjugate-gradient iterations on the factor at hand before the tangent
-    # is factored afresh (kernels.stepper, KRYLOV_MAX; 0: a factorisation at each correction)
+    # is factored afresh (kernels.stepper, KRYLOV_ETA; 0: a factorisation at each correction)
     krylov_iterations: int = 12
 
 

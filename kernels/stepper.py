@@ -221,13 +221,25 @@ def _predict(h, wts, i, a, kind):
 
 
 @njit(cache=True)
+def _uses_krylov(work, numerics):
+    """The corrections go first to conjugate gradients on a kept sparse factor (KRYLOV_ETA)."""
+    return work.sp_on and numerics.krylov_max > 0
+
+
+@njit(cache=True)
+def _gather(work, ab):
+    """The band ``ab``'s entries on the sparse pattern into ``work.sp_Ax``, in the factor's order."""
+    for s in range(work.sp_Ai.shape[0]):
+        work.sp_Ax[s] = ab[work.sp_br[s], work.sp_bk[s]]
+
+
+@njit(cache=True)
 def _factor(work, abf, ndof, hb, dim):
     """Factor the constrained tangent in ``abf``: in place in the band, or (``work.sp_on``) as the
     sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band order."""
     if not work.sp_on:
         return band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
-    for s in range(work.sp_Ai.shape[0]):
-        work.sp_Ax[s] = abf[work.sp_br[s], work.sp_bk[s]]
+    _gather(work, abf)
     bad = ldl_factor(ndof, work.sp_Ap, work.sp_Ai, work.sp_Ax, work.sp_Lp, work.sp_Li, work.sp_Lx,
                      work.sp_D, work.sp_Dinv, work.sp_Lnz, work.sp_etree, work.sp_iw, work.sp_bw,
                      work.sp_fw, PIVOT_RTOL)  # fmt: skip
@@ -276,16 +288,13 @@ def _krylov(work, ab, ndof, g, fixed, du, atol, max_it):
     """``du = K^-1 g`` on the free rows by conjugate gradients on the constrained tangent in ``ab``,
     preconditioned with the sparse factor at hand (KRYLOV_ETA); returns the iterations, or -1 if
     ``max_it`` did not reach ``atol`` (then ``du`` is undefined and the tangent must be factored)."""
-    for s in range(work.sp_Ai.shape[0]):  # the tangent in the factor's order (its gather)
-        work.sp_Ax[s] = ab[work.sp_br[s], work.sp_bk[s]]
-    b = work.sp_fw  # the factor's float work, free between factorisations
+    _gather(work, ab)
+    b = work.sp_fw  # the factor's float work, free between factorisations (ldl_factor zeroes it)
     for r in range(ndof):
         b[work.sp_q[r]] = 0.0 if fixed[r] else g[r]
     y = work.sp_x
     its = ldl_pcg(ndof, work.sp_Ap, work.sp_Ai, work.sp_Ax, work.sp_Lp, work.sp_Li, work.sp_Lx,
                   work.sp_Dinv, b, y, work.sp_cg, atol, max_it)  # fmt: skip
-    for r in range(ndof):
-        b[r] = 0.0  # ldl_factor expects its work zeroed
     if its < 0:
         return -1
     for r in range(ndof):
@@ -445,7 +454,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     fext = particles.fext
     relaxing = state.relaxing[0] != 0
     tether = state.tether
-    krylov = work.sp_on and numerics.krylov_max > 0  # KRYLOV_ETA
+    krylov = _uses_krylov(work, numerics)
     # The tangent is factored in place and the two buffers exchange roles (no copy of the band):
     # ``ab`` receives the next assembly, ``abf`` holds the factor at hand.
     ab = work.abf if work.swapped[0] else work.ab
@@ -660,20 +669,23 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if same and res <= tol and cheap < MAX_CHEAP:
             cheap += 1  # only the correction test is left: the factor at hand will do
             refactor = False
-        elif krylov and _loose_particle(ab, hb, fixed, dim) >= 0:
-            # a particle without bars, or with bars along one line: a mechanism every factorisation
-            # fails on, and the conjugate gradients might not (section 2.2.3: retriangulate)
-            return NEWTON_SINGULAR, _loose_particle(ab, hb, fixed, dim), res, fref, 0.0
-        elif krylov and work.has_factor[0] and nslip == 0 and not plate:
-            constrain(ab, hb, g, fixed)  # KRYLOV_ETA: conjugate gradients on the factor at hand
-            atol = max(KRYLOV_ETA * rfree, KRYLOV_SHARE * tol * fref)
-            its = _krylov(work, ab, ndof, g, fixed, du, atol, numerics.krylov_max)
-            if its >= 0:
-                state.krylov[0] += its
-                solved = True
-                refactor = False
-            else:
-                state.krylov_failed[0] += 1
+        elif krylov:
+            loose = _loose_particle(ab, hb, fixed, dim)
+            if loose >= 0:
+                # a particle without bars, or with bars along one line: a mechanism every
+                # factorisation fails on, and the conjugate gradients might not (section 2.2.3:
+                # retriangulate)
+                return NEWTON_SINGULAR, loose, res, fref, 0.0
+            if work.has_factor[0] and nslip == 0 and not plate:
+                constrain(ab, hb, g, fixed)  # KRYLOV_ETA: conjugate gradients on the factor at hand
+                atol = max(KRYLOV_ETA * rfree, KRYLOV_SHARE * tol * fref)
+                its = _krylov(work, ab, ndof, g, fixed, du, atol, numerics.krylov_max)
+                if its >= 0:
+                    state.krylov[0] += its
+                    solved = True
+                    refactor = False
+                else:
+                    state.krylov_failed[0] += 1
         if refactor:
             for k in range(nslip):  # the coupling rows, read before the constraints clear them
                 w = slip_w[k]
@@ -985,7 +997,7 @@ def run_steps(
     edge_w = lattice.edge_w
     # the factor of the tangent is kept across iterations and steps of this call (kernels.records.Work);
     # a sparse factor across calls too, as the preconditioner of the conjugate gradients (KRYLOV_ETA)
-    krylov = work.sp_on and numerics.krylov_max > 0
+    krylov = _uses_krylov(work, numerics)
     if not krylov:
         work.has_factor[0] = False
         work.fixed_f[:] = False

@@ -16,6 +16,7 @@ from ensemble.config import load_config
 from ensemble.lattice import triangulate
 from ensemble.packing import pack
 from kernels.records import new_work
+from kernels.solve import band_to_dense
 from kernels.sparse import band_pattern, minimum_degree
 from kernels.stepper import _factor as _factor_band
 from kernels.stepper import _solve
@@ -72,15 +73,6 @@ def _solve_band(work, ab, hb, b):
     return x
 
 
-def _dense(ab, hb):
-    nd = ab.shape[0]
-    K = np.zeros((nd, nd))
-    for r in range(nd):
-        for c in range(max(0, r - hb), r + 1):
-            K[r, c] = K[c, r] = ab[r, hb - (r - c)]
-    return K
-
-
 def test_minimum_degree_is_a_permutation_and_cuts_the_fill():
     """Every particle once; on a 30 x 30 grid lattice the factor holds fewer entries than the band
     profile (a minimum on planar lattices is n log n against the band's n^1.5)."""
@@ -106,7 +98,7 @@ def test_the_sparse_factor_solves_lattice_matrices_as_scipy_does(contrast):
     x, y, tri, ab, hb = _lattice_matrix(9, contrast)
     bad, work = _factor(tri, ab, hb)
     assert bad == -1
-    K = _dense(ab, hb)
+    K = band_to_dense(ab, hb)
     b = np.random.default_rng(1).standard_normal(K.shape[0])
     mine = _solve_band(work, ab, hb, b)
     ref = sla.spsolve(sp.csc_matrix(K), b)
@@ -191,12 +183,12 @@ def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
     ab1 = ab0.copy()
     for e in range(5):  # five edges far stiffer: their 2 x 2 blocks along the edge
         _add_bar(ab1, hb, tri, x, y, tri.edge_i[10 * e], tri.edge_j[10 * e], stiff, 0.0)
-    K1 = _dense(ab1, hb)
+    K1 = band_to_dense(ab1, hb)
     nd = K1.shape[0]
     bad, work = _factor(tri, ab0, hb)
     assert bad == -1
     q = work.sp_q
-    A1 = np.array([ab1[r, k] for r, k in zip(work.sp_br, work.sp_bk, strict=True)])
+    A1 = ab1[work.sp_br, work.sp_bk]  # the stepper's gather
     v = np.random.default_rng(2).standard_normal(nd)
     out = np.empty(nd)
     sym_matvec(nd, work.sp_Ap, work.sp_Ai, A1, v[np.argsort(q)], out)
@@ -214,11 +206,11 @@ def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
                       bs, xs, np.zeros((4, nd)), atol, max_it)  # fmt: skip
         return its, xs[q]
 
-    A0 = np.array([ab0[r, k] for r, k in zip(work.sp_br, work.sp_bk, strict=True)])
+    A0 = ab0[work.sp_br, work.sp_bk]  # the stepper's gather
     its, sol = pcg(A0, 5)  # the exact preconditioner: one iteration, if its answer meets atol at all
     assert its == 1 or (contrast > 1.0 and its == -1)  # a direct solve's residual is eps cond(K0) |b|
     if its == 1:
-        assert np.linalg.norm(_dense(ab0, hb) @ sol - b) <= atol
+        assert np.linalg.norm(band_to_dense(ab0, hb) @ sol - b) <= atol
     its, sol = pcg(A1, 10)
     assert its == -1 or (1 < its <= 10 and np.linalg.norm(K1 @ sol - b) <= atol)
     if contrast == 1.0:
