@@ -57,20 +57,30 @@ def main() -> None:
     ap.add_argument("--realizations", type=int, default=10)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "pervious-walls")
+    ap.add_argument("--walls", default=",".join(COMBINATIONS),
+                    help=f"comma-separated combinations to run, of {', '.join(COMBINATIONS)}")
     args = ap.parse_args()
+    names = [w.strip() for w in args.walls.split(",") if w.strip()]
+    unknown = sorted(set(names) - set(COMBINATIONS))
+    if unknown:
+        ap.error(f"--walls: unknown combination(s) {', '.join(unknown)}; choose from {', '.join(COMBINATIONS)}")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), constrained_layout=True, sharey=True)
-    head = ["mix", "walls", "ok", "s/real.", *[f"p at {100 * d:g} %" for d in DEGREES], "floor/piston at 16 %"]
+    head = ["mix", "walls", "ok", "s/real.", *[f"p at {100 * d:g} %" for d in DEGREES], "floor/piston at 16 %",
+            "max balance error"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for ax, (mix, measured_at) in zip(axes, MIXES.items(), strict=True):
-        for name in COMBINATIONS:
+        for name in names:
             steps, runs = run(mix, name, args.out, args.realizations, args.jobs)
             ok = runs[runs.status == "ok"]
+            if ok.empty:
+                print(f"| {mix} | {LABELS[name]} | 0/{len(runs)} | " + " | ".join(["-"] * (len(head) - 3)) + " |")
+                continue
             grid = np.arange(0.0, 0.16 + 1e-9, 0.001)
             curves, floor = [], []
             for r in ok.realization:
@@ -85,6 +95,11 @@ def main() -> None:
                 k = int(round(d / 0.001))
                 cells.append(f"{mean[k]:.2g} ± {sd[k]:.1g}")
             cells.append(f"{np.nanmean(floor):.2f}")
+            # the vertical balance of every recorded step (docs/model.md, Wall laws; no self-weight
+            # in these configs): base - top + left shear + right shear = 0, over the piston force
+            s = steps[steps.realization.isin(ok.realization) & (steps.top_reaction_N > 0)]
+            bal = (s.base_reaction_N - s.top_reaction_N + s.left_wall_shear_N + s.right_wall_shear_N).abs()
+            cells.append(f"{(bal / s.top_reaction_N).max():.1g}")
             print("| " + " | ".join(cells) + " |")
             ax.plot(100 * grid, np.where(mean > 0, mean, np.nan), label=LABELS[name])
         ax.plot([100 * measured_at], [MEASURED_MPA], "k*", ms=14, label="measured maximum (80 kg)")

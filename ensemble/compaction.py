@@ -426,6 +426,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             "factorisations": int(state.factorisations[0]),
             "krylov_iterations": int(state.krylov[0]),
             "krylov_fallbacks": int(state.krylov_failed[0]),
+            "trust_clips": int(state.trust_clips[0]),
             "verification_resolves": int(state.verify[0]),
             "substeps": int(state.substeps[0]),
             "cutbacks": int(state.cutbacks[0]),

@@ -279,6 +279,7 @@ class State(NamedTuple):
     jumped: np.ndarray  # 1: the last step was accepted with an error that halving did not shrink
     krylov: np.ndarray  # conjugate-gradient iterations on a kept sparse factor so far (_newton)
     krylov_failed: np.ndarray  # conjugate-gradient solves that fell back to a factorisation
+    trust_clips: np.ndarray  # Newton corrections shortened to kernels.stepper.TRUST_MOVE
 
 
 class Failure(NamedTuple):
@@ -403,7 +404,7 @@ def new_state(n: int) -> State:
         substeps=i1(), min_dt=np.full(1, np.inf), max_dt=f1(), braced=i1(), relaxing=i1(),
         passes=i1(), rearrangements=i1(), relax_dt=f1(), far_ratio=f1(), rested=i1(),
         tightened=i1(), tether=np.zeros(n), rejected=i1(), err_rej=f1(), dt_rej=f1(),
-        jumped=i1(), krylov=i1(), krylov_failed=i1(),
+        jumped=i1(), krylov=i1(), krylov_failed=i1(), trust_clips=i1(),
     )  # fmt: skip
 
 

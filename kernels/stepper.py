@@ -111,6 +111,18 @@ FREEZE_AFTER = 4
 # is halved, down to MIN_STEP_SHARE of it, before the iterate is accepted as is
 BACKTRACK_GROWTH = 2.0
 MIN_STEP_SHARE = 1.0 / 16.0
+# Trust region on a correction: a Newton correction that would move some particle by more than
+# TRUST_MOVE x its radius is scaled down as a whole until none moves more (a damped Newton step,
+# Deuflhard, Newton Methods for Nonlinear Problems, 2004, section 3.1; the bound is on each
+# particle's motion, as the rearrangement's tethers bound it over a pass). Such a correction comes
+# from a particle held by soft bars only (virtual ones, or frozen contacts in tension): where the
+# out-of-balance force already meets the tolerance, a few 1e-4 of the reactions on a virtual
+# stiffness of 2e-3 N/mm is a correction of millimetres, which the step's linearised bars (their
+# start directions) cannot follow, and Newton then wandered between far states until it stopped
+# (fixed walls on the section 6 scenes: docs/robustness.md). A convergent solve's corrections are
+# far smaller, so the bound leaves it alone; a particle that must travel further gets there in
+# several corrections, re-linearised at each, or is a jump for the step control (MAX_MOVE).
+TRUST_MOVE = 0.25
 # A correction computed where the out-of-balance force already meets the tolerance (only the
 # correction test is left) uses the factor already at hand, from an earlier iteration or step, if
 # it was made with the same supports: near the solution the tangent changes little, and the residual
@@ -739,6 +751,26 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             for r in range(ndof):
                 if not fixed[r]:
                     du[r] -= bvec[r] * dv
+        # TRUST_MOVE: the particles' motions in this correction. Not for a load-driven plate: its
+        # solve may go far (a weight the packing cannot carry yet) and is then driven at its speed
+        # limit instead (run_steps), where the bound applies as in displacement control.
+        qmax = 0.0
+        if not plate:
+            for i in range(n):
+                p = dim * perm[i]
+                mv = 0.0
+                for a in range(dim):
+                    if not fixed[p + a]:
+                        mv += du[p + a] * du[p + a]
+                qi = mv / (TRUST_MOVE * particles.rp[i]) ** 2
+                if qi > qmax:
+                    qmax = qi
+        if qmax > 1.0:
+            shrink = 1.0 / np.sqrt(qmax)
+            for r in range(ndof):
+                du[r] *= shrink
+            state.trust_clips[0] += 1
+        if plate:
             _move_plate(u, contacts, pw, pax, psg, off_new, dv)
             dn += npl * dv * dv
         un = 0.0

@@ -335,6 +335,7 @@ from kernels import laws as _laws  # noqa: E402
 NAIVE_FREEZE_AFTER = 4  # Newton iterations with free bar typing (docs/model.md, Kinks)
 NAIVE_BACKTRACK_GROWTH = 2.0  # a correction that more than doubles |g_free| is halved ...
 NAIVE_MIN_STEP_SHARE = 1.0 / 16.0  # ... down to 1/16 of it
+NAIVE_TRUST_MOVE = 0.25  # a correction moves no particle more than this x its radius (scaled)
 NAIVE_ROUNDOFF = 64.0  # ulps of the box size in the round-off floors
 NAIVE_HOLD_STEPS = 25  # a support caught again is held this many steps ...
 NAIVE_HOLD_SHARE = 1e-2  # ... unless its tension exceeds this share of the reactions
@@ -501,7 +502,7 @@ def naive_newton(x0, y0, u, fixed, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y
     dnorm, unorm, lam, r_prev = math.inf, 0.0, 1.0, math.inf
     it = 0
     types = None
-    info = {"frozen": False, "backtracked": 0}
+    info = {"frozen": False, "backtracked": 0, "clipped": 0}
     while True:
         frozen = it >= NAIVE_FREEZE_AFTER
         info["frozen"] |= frozen
@@ -535,6 +536,10 @@ def naive_newton(x0, y0, u, fixed, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y
             raise NaiveStage2Error("singular")
         du = np.zeros(n2)
         du[free] = np.linalg.solve(Kff, g[free])
+        move = np.hypot(du[0::2], du[1::2]) / (NAIVE_TRUST_MOVE * rp)  # (x, y) pairs per particle
+        if move.max() > 1.0:
+            du /= move.max()
+            info["clipped"] += 1
         u[free] += du[free]
         dnorm = float(np.linalg.norm(du[free]))
         unorm = float(np.linalg.norm(u))

@@ -161,15 +161,17 @@ def test_a_failed_realization_keeps_its_steps_and_the_failing_lattice(tmp_path):
 
 # --- jammed --------------------------------------------------------------------------------------
 def test_bare_cores_end_jammed_and_are_counted_up_to_there(tmp_path):
-    """Bare rigid cores (thickness 0) of the smoke ensemble at seed 3 and dt 5e-4: in realization 1
+    """Bare rigid cores (thickness 0) of the smoke ensemble at seed 4 and dt 1e-3: in realization 1
     a chain of cores spans the sample, and neither sub-steps nor rearrangement passes go on (the
-    other three get through; jams are rare with the passes: 2 of 72 such realizations tried). It ends jammed (not failed) with its steps and the lattice of the
+    other three get through; jams are rare with the passes and the trust region of a Newton
+    correction: 1 of 24 such realizations tried, seeds 2-4 at dt 5e-4 and 1e-3). It ends jammed
+    (not failed) with its steps and the lattice of the
     last step tried, the command succeeds, and the summary counts it up to its last record (n
     falls from 4 to 3 past it)."""
     out = tmp_path / "ens"
     res = CliRunner().invoke(main, ["run", str(SMOKE), "--out", str(out), "--jobs", "1",
-                                    "--seed", "3", "--set", "binder.thickness_ratio=0.0",
-                                    "--set", "compaction.dt_s=5e-4"])  # fmt: skip
+                                    "--seed", "4", "--set", "binder.thickness_ratio=0.0",
+                                    "--set", "compaction.dt_s=1e-3"])  # fmt: skip
     assert res.exit_code == 0, res.output  # jammed is a result: the command succeeds
     runs = pd.read_parquet(out / "runs.parquet")
     summary = pd.read_parquet(out / "summary.parquet")
@@ -237,12 +239,16 @@ def _resting_place(cfg, weight_N):
     return fsolve(out_of_balance, [0.01, 2.7], xtol=1e-13)
 
 
-@pytest.mark.parametrize("kv", [1e-7, 2e-3], ids=["rearranged", "crept"])
+@pytest.mark.parametrize("kv", [1e-7, 1.5e-4, 2e-3], ids=["rearranged", "clipped", "crept"])
 def test_a_disk_with_no_support_comes_to_rest_on_the_row_below(kv):
     """A disk hung 1 mm (its radius) above a row of four, under its own weight, the piston far
     above. With kv = 1e-7 N/mm its virtual bars would let it jump ~1000 mm in one solve: the
-    rearrangement moves it down in passes with the piston held. With kv = 2e-3 it creeps down by
-    W / kv a step. Both must end at the resting place of the naive twin: the creep has died out
+    rearrangement moves it down in passes with the piston held. With kv = 1.5e-4 it falls
+    W / (1.76 kv) = 0.36 mm a step on its two bars to the row (at 70 degrees from the horizontal):
+    more than the trust region of a Newton correction (0.25 mm) and less than the motion limit of
+    a step (0.5 mm), so each step's first correction is shortened and the next one completes it.
+    With kv = 2e-3 it creeps down by W / kv a step. All must end at the resting place of the naive
+    twin: the creep has died out
     after 16 relaxation times eta / E (e^-16 of the rate left), and the 1e-4 force tolerance moves
     a centre by about 1e-4 W / (contact stiffness), far below the 1e-6 mm asserted."""
     from ensemble.compaction import compact, particle_weights_N
@@ -261,7 +267,9 @@ def test_a_disk_with_no_support_comes_to_rest_on_the_row_below(kv):
         "output.record_every": 0.01, "output.snapshots_at": [0.25],
     })  # fmt: skip
     res = compact(cfg, p)
-    assert (res.summary["rearrangements"] > 0) == (kv < 1e-3)
+    assert (res.summary["rearrangements"] > 0) == (kv < 1e-5)
+    if kv == 1.5e-4:
+        assert res.summary["trust_clips"] > 0
     s = res.steps
     assert (s.residual <= cfg.compaction.tolerance).all()
     weight = particle_weights_N(cfg, p.r_core_mm, p.r_mm)

@@ -108,6 +108,8 @@ def command(
         f"  step control: {run['substeps']} sub-steps, {run['cutbacks']} cut-backs, steps from "
         f"{run['min_dt_s']:.3g} to {run['max_dt_s']:.3g} s, {run['rearrangements']} rearrangement "
         f"passes"
+        + (f", {run['trust_clips']} Newton corrections shortened to the trust region"
+           if run.get("trust_clips", 0) else "")
         + (f", {run['rejected_steps']} steps refused for their error (adaptive, tolerance "
            f"{cfg.compaction.step_tolerance:g})" if cfg.compaction.adaptive else "")
     )
