@@ -1,14 +1,18 @@
 """Paper section 6 (Fig. 17c/d) with the wall laws: piston pressure against compaction for PC0.25
-and PC0.30 under five combinations of side, floor and piston laws (docs/validation.md).
+and PC0.30 under six combinations of side, floor and piston laws (docs/validation.md).
 
     python benchmarks/pervious_walls.py [--realizations 10] [--jobs 2] [--out results/pervious-walls]
+                                        [--walls smooth,fixed,...]
 
 Every combination runs each mix's config as shipped with the adaptive steps (``compaction.dt_s =
 0.05``, ``adaptive = true``, ``dt_max_s = 1.0``, ``max_verification_loops = 60``), on the same seeds,
 as an ordinary ensemble in ``OUT/<mix>-<combination>/`` (re-running resumes). It prints, per mix and
 combination: realizations ok, the median run time, the mean ± standard deviation of the piston
 pressure at the measured maximum compaction (3.5 % and 6.0 %) and at 10, 12 and 16 %, and the share
-of the piston load the floor carries at 16 % (1 with smooth side walls, section 4.2), and draws
+of the piston load the floor carries at 16 % (1 with smooth side walls, section 4.2), the compaction
+at which each realization first carries the measured 0.0999 MPa (mean ± Student-t 95 % CI: the
+number to set beside the measured 3.5 and 6.0 %), and the largest error of the vertical balance
+over the recorded steps (relative to the piston force), and draws
 ``docs/figures/validation/pervious-walls/pressure.png``: the mean pressure curves (log scale) beside
 the measured maxima, 80 kg on the 100 mm piston (0.0999 MPa).
 """
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from ensemble.config import apply_overrides, load_config
 from ensemble.runner import run_ensemble
@@ -36,10 +41,12 @@ COMBINATIONS = {
                 "walls.floor_friction": MU, "walls.piston": "friction", "walls.piston_friction": MU},
     "fixed": {"walls.side": "fixed", "walls.floor": "fixed", "walls.piston": "fixed"},
     "endsfixed": {"walls.floor": "fixed", "walls.piston": "fixed"},
+    "sidefixed": {"walls.side": "fixed"},
 }  # fmt: skip
 LABELS = {"smooth": "smooth (roller) walls", "sidemu05": f"side walls Coulomb mu={MU}",
           "allmu05": f"all walls Coulomb mu={MU}", "fixed": "all walls fixed",
-          "endsfixed": "floor and piston fixed, smooth sides"}  # fmt: skip
+          "endsfixed": "floor and piston fixed, smooth sides",
+          "sidefixed": "side walls fixed, smooth floor and piston"}  # fmt: skip
 MIXES = {"pc025": 0.035, "pc030": 0.060}  # the measured maximum compaction at 80 kg
 MEASURED_MPA = 80 * 9.81 / (np.pi * 50.0**2)  # 0.0999 MPa (docs/validation.md)
 DEGREES = (0.035, 0.060, 0.10, 0.12, 0.16)
@@ -71,7 +78,7 @@ def main() -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), constrained_layout=True, sharey=True)
     head = ["mix", "walls", "ok", "s/real.", *[f"p at {100 * d:g} %" for d in DEGREES], "floor/piston at 16 %",
-            "max balance error"]
+            "first 0.0999 MPa at [%]", "max balance error"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for ax, (mix, measured_at) in zip(axes, MIXES.items(), strict=True):
@@ -95,6 +102,17 @@ def main() -> None:
                 k = int(round(d / 0.001))
                 cells.append(f"{mean[k]:.2g} ± {sd[k]:.1g}")
             cells.append(f"{np.nanmean(floor):.2f}")
+            first = []  # the compaction degree at which each realization first carries 80 kg
+            for r in ok.realization:
+                g = steps[steps.realization == r].sort_values("compaction_degree")
+                above = g.compaction_degree[g.vertical_pressure_MPa >= MEASURED_MPA]
+                if len(above):
+                    first.append(100 * above.iloc[0])
+            if len(first) > 1:
+                half = stats.t.ppf(0.975, len(first) - 1) * np.std(first, ddof=1) / np.sqrt(len(first))
+                cells.append(f"{np.mean(first):.2f} ± {half:.2f} (n {len(first)})")
+            else:
+                cells.append(f"{first[0]:.2f}" if first else "-")
             # the vertical balance of every recorded step (docs/model.md, Wall laws; no self-weight
             # in these configs): base - top + left shear + right shear = 0, over the piston force
             s = steps[steps.realization.isin(ok.realization) & (steps.top_reaction_N > 0)]
