@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from initial_contact_share import ci95
 
 from ensemble.config import apply_overrides, load_config
 from ensemble.runner import run_ensemble
@@ -90,11 +90,15 @@ def main() -> None:
                 continue
             grid = np.arange(0.0, 0.16 + 1e-9, 0.001)
             curves, floor = [], []
+            first = []  # the compaction degree at which each realization first carries 80 kg
             for r in ok.realization:
                 g = steps[steps.realization == r].sort_values("compaction_degree")
                 curves.append(np.interp(grid, g.compaction_degree, g.vertical_pressure_MPa))
                 last = g.iloc[-1]
                 floor.append(last.base_reaction_N / last.top_reaction_N if last.top_reaction_N else np.nan)
+                above = g.compaction_degree[g.vertical_pressure_MPa >= MEASURED_MPA]
+                if len(above):
+                    first.append(100 * above.iloc[0])
             curves = np.array(curves)
             mean, sd = curves.mean(axis=0), curves.std(axis=0, ddof=1)
             cells = [mix, LABELS[name], f"{len(ok)}/{len(runs)}", f"{ok.compaction_wall_s.median():.0f}"]
@@ -102,15 +106,8 @@ def main() -> None:
                 k = int(round(d / 0.001))
                 cells.append(f"{mean[k]:.2g} ± {sd[k]:.1g}")
             cells.append(f"{np.nanmean(floor):.2f}")
-            first = []  # the compaction degree at which each realization first carries 80 kg
-            for r in ok.realization:
-                g = steps[steps.realization == r].sort_values("compaction_degree")
-                above = g.compaction_degree[g.vertical_pressure_MPa >= MEASURED_MPA]
-                if len(above):
-                    first.append(100 * above.iloc[0])
             if len(first) > 1:
-                half = stats.t.ppf(0.975, len(first) - 1) * np.std(first, ddof=1) / np.sqrt(len(first))
-                cells.append(f"{np.mean(first):.2f} ± {half:.2f} (n {len(first)})")
+                cells.append(f"{np.mean(first):.2f} ± {ci95(np.array(first)):.2f} (n {len(first)})")
             else:
                 cells.append(f"{first[0]:.2f}" if first else "-")
             # the vertical balance of every recorded step (docs/model.md, Wall laws; no self-weight
