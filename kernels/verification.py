@@ -221,7 +221,8 @@ def verify_supports(
     (``hold_until``, in time) unless its tension exceeds ``hold_ftol`` (a share of the reactions that
     is no longer round-off of a zero-force contact). A released support takes its tangential
     contacts with it, a new one adds them (:func:`_add_tangents`, holding the axes where the particle
-    was caught).
+    was caught), except on a particle caught again after a release: that one is held normal to the
+    wall only until the step ends.
 
     With ``friction`` (a FRICTION wall in the table), Coulomb's law is verified on each tangential
     contact of a friction wall: a sticking axis whose holding force ``|T|`` passes ``mu N`` (plus
@@ -286,7 +287,12 @@ def verify_supports(
                     sup[i, a] = w
                     pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
                     changes += 1
-                    if _add_tangents(i, w, walls, contacts) > 0:
+                    # a particle released earlier in this step and caught again is a contact with
+                    # (almost) no normal force: a roller for the rest of the step (its tangential
+                    # contacts return at the next step, refresh_supports). Held in both directions
+                    # it pulled on the wall, and free it crossed it: the tensile hold stood, and such
+                    # holds glued a load-controlled packing to fixed walls (docs/model.md).
+                    if released[i] == 0 and _add_tangents(i, w, walls, contacts) > 0:
                         for b in range(dim):  # held where it was caught
                             if contacts.tangent[i, b] == w and sup[i, b] == w:
                                 pre[i, b] = u[i, b]

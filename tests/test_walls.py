@@ -215,3 +215,46 @@ def test_the_piston_takes_over_a_particle_that_sticks_to_a_side_wall():
     assert contacts.slip[0, 1] == 0.0 and contacts.support[0, 0] == 0  # still on the side wall
     # put back on the piston's surface: its rim at the new piston height
     assert contacts.prescribed[0, 1] == pytest.approx(-0.04, abs=1e-12)
+
+
+@pytest.mark.parametrize("law", ["fixed", "friction"])
+def test_a_particle_caught_again_after_a_release_is_a_roller_until_the_step_ends(law):
+    """On a fixed (or friction) floor a particle whose support pulls (tension past the wall's
+    strength) is released with its hold along the floor; caught crossing the floor again in the same
+    step, it gets the normal support only, and its hold along the floor returns at the next step
+    (docs/model.md, Wall laws: held in both directions such a particle pulled on the wall, free it
+    crossed it, and the tensile holds glued a load-controlled packing to fixed walls). A first catch
+    holds both directions."""
+    from kernels import records as R
+    from kernels.verification import refresh_supports, verify_supports
+
+    r, width, height = 1.0, 10.0, 10.0
+    code = R.WALL_LAWS[law]
+    walls = R.box_walls(width, height, 0.05, (R.SMOOTH, R.SMOOTH, code, R.SMOOTH), (0.0, 0.0, 0.5, 0.0))
+    x0 = np.array([[5.0, r]])  # on the floor, in the middle
+    rp = np.array([r])
+    perm = np.array([0])
+    off_new = np.array([0.0, -width, 0.0, -height])
+    contacts = R.new_contacts(1, 2, 4)
+    contacts.support[0] = (2, 2)  # the floor: normal on y, held along x
+    contacts.tangent[0, 0] = 2
+    u = np.zeros((1, 2))
+    g = np.array([0.0, 0.5])  # the floor's reaction -g[1] = -0.5 N: it pulls the particle down
+
+    def verify(g, u, allow=True):
+        return verify_supports(x0, u, rp, walls, off_new, 1.0, g, perm, 0.0, 1e-9, 1e-9, allow,
+                               contacts, 25.0, 1e-9, code == R.FRICTION)  # fmt: skip
+
+    assert verify(g, u) == 1  # released, with its hold along the floor
+    assert (contacts.support[0] == R.NO_WALL).all() and contacts.tangent[0, 0] == R.NO_WALL
+    u[0] = (0.03, -0.02)  # the free solve takes it 0.02 mm through the floor
+    assert verify(np.zeros(2), u) == 1  # caught again
+    assert contacts.support[0, 1] == 2 and contacts.prescribed[0, 1] == 0.0  # back on the floor
+    assert contacts.support[0, 0] == R.NO_WALL and contacts.tangent[0, 0] == R.NO_WALL  # a roller
+    refresh_supports(x0 + u, rp, walls, off_new, contacts)  # the next step: held along it again
+    assert contacts.tangent[0, 0] == 2 and contacts.support[0, 0] == 2 and contacts.slip[0, 0] == 0.0
+    # a first catch (no release in the step) holds it along the floor where the solve put it
+    contacts = R.new_contacts(1, 2, 4)
+    assert verify(np.zeros(2), u) == 1
+    assert contacts.support[0, 1] == 2 and contacts.tangent[0, 0] == 2
+    assert contacts.support[0, 0] == 2 and contacts.prescribed[0, 0] == 0.03
