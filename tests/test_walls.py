@@ -241,20 +241,20 @@ def test_a_particle_caught_again_after_a_release_is_a_roller_until_the_step_ends
     u = np.zeros((1, 2))
     g = np.array([0.0, 0.5])  # the floor's reaction -g[1] = -0.5 N: it pulls the particle down
 
-    def verify(g, u, allow=True):
-        return verify_supports(x0, u, rp, walls, off_new, 1.0, g, perm, 0.0, 1e-9, 1e-9, allow,
+    def verify(contacts, g, u):
+        return verify_supports(x0, u, rp, walls, off_new, 1.0, g, perm, 0.0, 1e-9, 1e-9, True,
                                contacts, 25.0, 1e-9, code == R.FRICTION)  # fmt: skip
 
-    assert verify(g, u) == 1  # released, with its hold along the floor
+    assert verify(contacts, g, u) == 1  # released, with its hold along the floor
     assert (contacts.support[0] == R.NO_WALL).all() and contacts.tangent[0, 0] == R.NO_WALL
     u[0] = (0.03, -0.02)  # the free solve takes it 0.02 mm through the floor
-    assert verify(np.zeros(2), u) == 1  # caught again
+    assert verify(contacts, np.zeros(2), u) == 1  # caught again
     assert contacts.support[0, 1] == 2 and contacts.prescribed[0, 1] == 0.0  # back on the floor
     assert contacts.support[0, 0] == R.NO_WALL and contacts.tangent[0, 0] == R.NO_WALL  # a roller
     refresh_supports(x0 + u, rp, walls, off_new, contacts)  # the next step: held along it again
     assert contacts.tangent[0, 0] == 2 and contacts.support[0, 0] == 2 and contacts.slip[0, 0] == 0.0
     # a first catch (no release in the step) holds it along the floor where the solve put it
     contacts = R.new_contacts(1, 2, 4)
-    assert verify(np.zeros(2), u) == 1
+    assert verify(contacts, np.zeros(2), u) == 1
     assert contacts.support[0, 1] == 2 and contacts.tangent[0, 0] == 2
     assert contacts.support[0, 0] == 2 and contacts.prescribed[0, 0] == 0.03
