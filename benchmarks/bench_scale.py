@@ -106,18 +106,19 @@ def sparse_costs(packing) -> tuple[float, float, float]:
 
     from ensemble.compaction import _sparse_structure
     from ensemble.lattice import triangulate
-    from kernels.records import new_work
+    from kernels.records import new_sparse, new_work
     from kernels.sparse import sym_matvec
     from kernels.stepper import _factor, _solve
 
     ab, hb, n = tangent(float(packing.width_mm))
     nd = 2 * n
-    work = new_work(nd, hb, _sparse_structure(triangulate(packing.x_mm, packing.y_mm), n))
+    work = new_work(nd, hb)
+    sparse = new_sparse(nd, _sparse_structure(triangulate(packing.x_mm, packing.y_mm), n))
     x = np.ones(nd)
     y = np.empty(nd)
     best = []
-    for f in (lambda: _factor(work, ab, nd, hb, 2), lambda: _solve(work, ab, nd, hb, x),
-              lambda: sym_matvec(nd, work.sp_Ap, work.sp_Ai, work.sp_Ax, x, y)):  # fmt: skip
+    for f in (lambda: _factor(work, sparse, ab, nd, hb, 2), lambda: _solve(work, sparse, ab, nd, hb, x),
+              lambda: sym_matvec(nd, sparse.Ap, sparse.Ai, sparse.Ax, x, y)):  # fmt: skip
         f()
         ts = []
         for _ in range(5):

@@ -213,7 +213,9 @@ class _Lattice:
                 sparse = _sparse_structure(tri, n, self.order)
                 self.order_fill = int(sparse[6].sum())
         shared = bands.get(DIM * n, int(tri.hb)) if sparse is not None and bands is not None else None
-        self.work = R.new_work(DIM * n, tri.hb, sparse, shared)
+        self.work = R.new_work(DIM * n, tri.hb, shared)
+        # None on a small lattice: run_steps is then compiled without the sparse path
+        self.sparse = R.new_sparse(DIM * n, sparse) if sparse is not None else None
         # the Newton predictor's history of free increments computed with this triangulation
         # (kernels.stepper._predict), and the last step it was updated at
         self.predictor = R.new_predictor(S.N_PRED_HISTORY, n, DIM)
@@ -223,10 +225,10 @@ class _Lattice:
         """Before another lattice takes over: zero this one's entries of the band buffers, which a
         sparse lattice shares with the others (_Bands; kernels.stepper._newton clears only its own
         pattern before each assembly)."""
-        w = self.work
-        if w.sp_on:
-            w.ab[w.sp_br, w.sp_bk] = 0.0
-            w.abf[w.sp_br, w.sp_bk] = 0.0
+        w, s = self.work, self.sparse
+        if s is not None:
+            w.ab[s.br, s.bk] = 0.0
+            w.abf[s.br, s.bk] = 0.0
 
     def take_history(self, other: _Lattice, step: int) -> None:
         """Start from ``other``'s predictor history unless this one's is recent (PRED_MEMORY)."""
@@ -346,6 +348,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         krylov_max=int(c.krylov_iterations),
     )
     walls = R.box_walls(width, h0, dz, *wall_laws(cfg))
+    friction = R.wall_friction(walls)  # None: run_steps compiled without the sliding contacts
     n_walls = len(walls.axis)
     schedule = R.Schedule(
         t_end=float(n_steps),
@@ -473,7 +476,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         while True:
             code = S.run_steps(
                 pos, particles, lat.lattice, walls, contacts, materials, numerics, schedule,
-                state, lat.predictor, lat.bars, lat.work, failure, rec, loading,
+                state, lat.predictor, lat.bars, lat.work, lat.sparse, failure, rec, loading,
+                friction,
             )  # fmt: skip
             step = int(state.step[0])
             if load_mode:

@@ -153,27 +153,35 @@ class Work(NamedTuple):
     fixed_f: np.ndarray  # (ndof,) bool: the ones the factor was made with
     has_factor: np.ndarray  # (1,) bool: the factor buffer holds a factor
     swapped: np.ndarray  # (1,) bool: ab and abf exchanged roles (the factor is in ab)
-    # the sparse L D L^T of large lattices (kernels.sparse; sp_on false: the band factor in abf)
-    sp_on: bool
-    sp_Ap: np.ndarray  # (ndof + 1,) the upper triangle's pattern in the sparse order (CSC)
-    sp_Ai: np.ndarray
-    sp_br: np.ndarray  # each entry's place in the band: ab[sp_br, sp_bk]
-    sp_bk: np.ndarray
-    sp_q: np.ndarray  # (ndof,) band row -> sparse row
-    sp_qi: np.ndarray  # (ndof,) sparse row -> band row
-    sp_Ax: np.ndarray
-    sp_Lp: np.ndarray
-    sp_Li: np.ndarray
-    sp_Lx: np.ndarray
-    sp_D: np.ndarray
-    sp_Dinv: np.ndarray
-    sp_Lnz: np.ndarray
-    sp_etree: np.ndarray
-    sp_iw: np.ndarray  # (3 ndof,) int work
-    sp_bw: np.ndarray  # (ndof,) bool work
-    sp_fw: np.ndarray  # (ndof,) float work
-    sp_x: np.ndarray  # (ndof,) a right side in the sparse order
-    sp_cg: np.ndarray  # (4, ndof) the preconditioned conjugate gradients' vectors (kernels.sparse)
+
+
+class Sparse(NamedTuple):
+    """The sparse L D L^T of a large lattice (kernels.sparse, compaction.sparse_min_dof).
+
+    A small lattice passes ``None`` instead, and the kernels that take it are compiled without the
+    sparse path (docs/performance.md, Cold compile): the band factor in ``Work.abf`` is then the
+    only one.
+    """
+
+    Ap: np.ndarray  # (ndof + 1,) the upper triangle's pattern in the sparse order (CSC)
+    Ai: np.ndarray
+    br: np.ndarray  # each entry's place in the band: ab[br, bk]
+    bk: np.ndarray
+    q: np.ndarray  # (ndof,) band row -> sparse row
+    qi: np.ndarray  # (ndof,) sparse row -> band row
+    Ax: np.ndarray
+    Lp: np.ndarray
+    Li: np.ndarray
+    Lx: np.ndarray
+    D: np.ndarray
+    Dinv: np.ndarray
+    Lnz: np.ndarray
+    etree: np.ndarray
+    iw: np.ndarray  # (3 ndof,) int work
+    bw: np.ndarray  # (ndof,) bool work
+    fw: np.ndarray  # (ndof,) float work
+    x: np.ndarray  # (ndof,) a right side in the sparse order
+    cg: np.ndarray  # (4, ndof) the preconditioned conjugate gradients' vectors (kernels.sparse)
 
 
 class Predictor(NamedTuple):
@@ -313,6 +321,15 @@ def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float,
     )
 
 
+def wall_friction(walls: Walls):
+    """The kernels' ``friction`` argument: ``walls.mu`` when a wall has the FRICTION law with mu > 0,
+    else None. With None the kernels are compiled without the sliding contacts' code
+    (docs/performance.md, Cold compile); the values are read from ``walls.mu`` either way."""
+    if any(law == FRICTION and mu > 0.0 for law, mu in zip(walls.law, walls.mu, strict=True)):
+        return walls.mu
+    return None
+
+
 def new_contacts(n: int, dim: int, n_walls: int) -> Contacts:
     return Contacts(
         support=np.full((n, dim), NO_WALL, np.int64),
@@ -340,31 +357,10 @@ def new_bars(n_edges: int) -> Bars:
     )
 
 
-def new_work(ndof: int, hb: int, sparse=None, bands=None) -> Work:
-    """The linear system's buffers; ``sparse``: ``(Ap, Ai, br, bk, q, etree, Lnz)`` of
-    kernels.sparse for a large lattice (None: the band factor); ``bands``: ``(ab, abf)``, zero
-    band buffers of at least ``hb + 1`` columns to use instead of new ones (the kernels index them
-    with the lattice's ``hb``)."""
-    i1 = np.zeros(1, np.int64)
-    f1 = np.zeros(1)
-    if sparse is None:
-        sp = dict(sp_on=False, sp_Ap=i1, sp_Ai=i1, sp_br=i1, sp_bk=i1, sp_q=i1, sp_qi=i1, sp_Ax=f1,
-                  sp_Lp=i1, sp_Li=i1, sp_Lx=f1, sp_D=f1, sp_Dinv=f1, sp_Lnz=i1, sp_etree=i1,
-                  sp_iw=i1, sp_bw=np.zeros(1, np.bool_), sp_fw=f1, sp_x=f1,
-                  sp_cg=np.zeros((4, 1)))  # fmt: skip
-    else:
-        Ap, Ai, br, bk, q, etree, Lnz = sparse
-        qi = np.empty_like(q)
-        qi[q] = np.arange(ndof)
-        Lp = np.zeros(ndof + 1, np.int64)
-        Lp[1:] = np.cumsum(Lnz)
-        nnz = max(int(Lp[-1]), 1)
-        sp = dict(sp_on=True, sp_Ap=Ap, sp_Ai=Ai, sp_br=br, sp_bk=bk, sp_q=q, sp_qi=qi,
-                  sp_Ax=np.zeros(len(Ai)), sp_Lp=Lp, sp_Li=np.zeros(nnz, np.int64),
-                  sp_Lx=np.zeros(nnz), sp_D=np.zeros(ndof), sp_Dinv=np.zeros(ndof), sp_Lnz=Lnz,
-                  sp_etree=etree, sp_iw=np.zeros(3 * ndof, np.int64),
-                  sp_bw=np.zeros(ndof, np.bool_), sp_fw=np.zeros(ndof), sp_x=np.zeros(ndof),
-                  sp_cg=np.zeros((4, ndof)))  # fmt: skip
+def new_work(ndof: int, hb: int, bands=None) -> Work:
+    """The linear system's buffers; ``bands``: ``(ab, abf)``, zero band buffers of at least
+    ``hb + 1`` columns to use instead of new ones (the kernels index them with the lattice's
+    ``hb``)."""
     if bands is None:  # zeros: a sparse lattice's band is cleared on its pattern only
         bands = (np.zeros((ndof, hb + 1)), np.zeros((ndof, hb + 1)))
     return Work(
@@ -377,8 +373,24 @@ def new_work(ndof: int, hb: int, sparse=None, bands=None) -> Work:
         fixed_f=np.zeros(ndof, np.bool_),
         has_factor=np.zeros(1, np.bool_),
         swapped=np.zeros(1, np.bool_),
-        **sp,
     )
+
+
+def new_sparse(ndof: int, structure) -> Sparse:
+    """The sparse factor's buffers for a large lattice; ``structure``: ``(Ap, Ai, br, bk, q, etree,
+    Lnz)`` of kernels.sparse (ensemble.compaction._sparse_structure)."""
+    Ap, Ai, br, bk, q, etree, Lnz = structure
+    qi = np.empty_like(q)
+    qi[q] = np.arange(ndof)
+    Lp = np.zeros(ndof + 1, np.int64)
+    Lp[1:] = np.cumsum(Lnz)
+    nnz = max(int(Lp[-1]), 1)
+    return Sparse(
+        Ap=Ap, Ai=Ai, br=br, bk=bk, q=q, qi=qi, Ax=np.zeros(len(Ai)), Lp=Lp,
+        Li=np.zeros(nnz, np.int64), Lx=np.zeros(nnz), D=np.zeros(ndof), Dinv=np.zeros(ndof),
+        Lnz=Lnz, etree=etree, iw=np.zeros(3 * ndof, np.int64), bw=np.zeros(ndof, np.bool_),
+        fw=np.zeros(ndof), x=np.zeros(ndof), cg=np.zeros((4, ndof)),
+    )  # fmt: skip
 
 
 def new_predictor(history: int, n: int, dim: int) -> Predictor:

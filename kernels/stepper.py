@@ -21,7 +21,7 @@ from numba import njit
 from kernels.assembly import assemble, assemble_nd, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
-from kernels.records import FRICTION, NO_WALL, Materials
+from kernels.records import NO_WALL, Materials
 from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
 from kernels.sparse import ldl_factor, ldl_pcg, ldl_solve
 from kernels.verification import (
@@ -233,43 +233,44 @@ def _predict(h, wts, i, a, kind):
 
 
 @njit(cache=True)
-def _uses_krylov(work, numerics):
+def _uses_krylov(sparse, numerics):
     """The corrections go first to conjugate gradients on a kept sparse factor (KRYLOV_ETA)."""
-    return work.sp_on and numerics.krylov_max > 0
+    return sparse is not None and numerics.krylov_max > 0
 
 
 @njit(cache=True)
-def _gather(work, ab):
-    """The band ``ab``'s entries on the sparse pattern into ``work.sp_Ax``, in the factor's order."""
-    for s in range(work.sp_Ai.shape[0]):
-        work.sp_Ax[s] = ab[work.sp_br[s], work.sp_bk[s]]
+def _gather(sparse, ab):
+    """The band ``ab``'s entries on the sparse pattern into ``sparse.Ax``, in the factor's order."""
+    for s in range(sparse.Ai.shape[0]):
+        sparse.Ax[s] = ab[sparse.br[s], sparse.bk[s]]
 
 
 @njit(cache=True)
-def _factor(work, abf, ndof, hb, dim):
-    """Factor the constrained tangent in ``abf``: in place in the band, or (``work.sp_on``) as the
-    sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band order."""
-    if not work.sp_on:
+def _factor(work, sparse, abf, ndof, hb, dim):
+    """Factor the constrained tangent in ``abf``: in place in the band, or (a ``sparse`` record,
+    not None) as the sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band
+    order."""
+    if sparse is None:
         return band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
-    _gather(work, abf)
-    bad = ldl_factor(ndof, work.sp_Ap, work.sp_Ai, work.sp_Ax, work.sp_Lp, work.sp_Li, work.sp_Lx,
-                     work.sp_D, work.sp_Dinv, work.sp_Lnz, work.sp_etree, work.sp_iw, work.sp_bw,
-                     work.sp_fw, PIVOT_RTOL)  # fmt: skip
-    return -1 if bad < 0 else work.sp_qi[bad]
+    _gather(sparse, abf)
+    bad = ldl_factor(ndof, sparse.Ap, sparse.Ai, sparse.Ax, sparse.Lp, sparse.Li, sparse.Lx,
+                     sparse.D, sparse.Dinv, sparse.Lnz, sparse.etree, sparse.iw, sparse.bw,
+                     sparse.fw, PIVOT_RTOL)  # fmt: skip
+    return -1 if bad < 0 else sparse.qi[bad]
 
 
 @njit(cache=True)
-def _solve(work, abf, ndof, hb, x):
+def _solve(work, sparse, abf, ndof, hb, x):
     """``x = K^-1 x`` with the factor at hand (:func:`_factor`), in the band order."""
-    if not work.sp_on:
+    if sparse is None:
         band_solve(abf, ndof, hb, x, work.first)
         return
-    y = work.sp_x
+    y = sparse.x
     for r in range(ndof):
-        y[work.sp_q[r]] = x[r]
-    ldl_solve(ndof, work.sp_Lp, work.sp_Li, work.sp_Lx, work.sp_Dinv, y)
+        y[sparse.q[r]] = x[r]
+    ldl_solve(ndof, sparse.Lp, sparse.Li, sparse.Lx, sparse.Dinv, y)
     for r in range(ndof):
-        x[r] = y[work.sp_q[r]]
+        x[r] = y[sparse.q[r]]
 
 
 @njit(cache=True)
@@ -296,26 +297,26 @@ def _loose_particle(ab, hb, fixed, dim):
 
 
 @njit(cache=True)
-def _krylov(work, ab, ndof, g, fixed, du, atol, max_it):
+def _krylov(sparse, ab, ndof, g, fixed, du, atol, max_it):
     """``du = K^-1 g`` on the free rows by conjugate gradients on the constrained tangent in ``ab``,
     preconditioned with the sparse factor at hand (KRYLOV_ETA); returns the iterations, or -1 if
     ``max_it`` did not reach ``atol`` (then ``du`` is undefined and the tangent must be factored)."""
-    _gather(work, ab)
-    b = work.sp_fw  # the factor's float work, free between factorisations (ldl_factor zeroes it)
+    _gather(sparse, ab)
+    b = sparse.fw  # the factor's float work, free between factorisations (ldl_factor zeroes it)
     for r in range(ndof):
-        b[work.sp_q[r]] = 0.0 if fixed[r] else g[r]
-    y = work.sp_x
-    its = ldl_pcg(ndof, work.sp_Ap, work.sp_Ai, work.sp_Ax, work.sp_Lp, work.sp_Li, work.sp_Lx,
-                  work.sp_Dinv, b, y, work.sp_cg, atol, max_it)  # fmt: skip
+        b[sparse.q[r]] = 0.0 if fixed[r] else g[r]
+    y = sparse.x
+    its = ldl_pcg(ndof, sparse.Ap, sparse.Ai, sparse.Ax, sparse.Lp, sparse.Li, sparse.Lx,
+                  sparse.Dinv, b, y, sparse.cg, atol, max_it)  # fmt: skip
     if its < 0:
         return -1
     for r in range(ndof):
-        du[r] = y[work.sp_q[r]]
+        du[r] = y[sparse.q[r]]
     return its
 
 
 @njit(cache=True)
-def _woodbury(work, abf, hb, rows, wbuf, x):
+def _woodbury(work, sparse, abf, hb, rows, wbuf, x):
     """``x = (K + U V^T)^-1 g`` from ``x = K^-1 g``: ``U`` the unit columns ``rows``, ``V^T`` the
     first m rows of ``wbuf`` (m x ndof, flat), ``abf`` the factor of ``K``
     (Sherman-Morrison-Woodbury); the rest of ``wbuf`` is work space."""
@@ -330,7 +331,7 @@ def _woodbury(work, abf, hb, rows, wbuf, x):
         for j in range(ndof):
             z[j] = 0.0
         z[rows[k]] = 1.0
-        _solve(work, abf, ndof, hb, z)
+        _solve(work, sparse, abf, ndof, hb, z)
     for k in range(m):
         s = 0.0
         for j in range(ndof):
@@ -432,7 +433,7 @@ def _same_2d(state, saved):
 
 @njit(cache=True)
 def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls, contacts, work,
-            state, friction, loading, plate, force, off_new):  # fmt: skip
+            sparse, state, friction, loading, plate, force, off_new):  # fmt: skip
     """Newton-Raphson on the step's increments ``u`` (n, D); returns (status, iterations or row,
     residual, fref, relative correction).
 
@@ -446,10 +447,12 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
 
     ``work.ab`` receives the tangent of each iterate; its factor is kept in ``work.abf``
     (``has_factor``, supports ``fixed_f``) across iterations and steps, for the corrections of
-    MAX_CHEAP (the two exchange roles at each factorisation: ``work.swapped``). With ``friction``
-    the Coulomb forces of the sliding wall contacts join the nodal forces of each iterate
-    (kernels.verification.friction_loads). In a rearrangement pass (``state.relaxing``) particle
-    ``i`` is tied to its start by the spring ``state.tether[i]`` [N/mm] (run_steps).
+    MAX_CHEAP (the two exchange roles at each factorisation: ``work.swapped``); ``sparse`` (not
+    None) holds a large lattice's sparse factor instead. With ``friction`` (not None,
+    kernels.records.wall_friction) the Coulomb forces of the sliding wall contacts join the nodal
+    forces of each iterate (kernels.verification.friction_loads). In a rearrangement pass
+    (``state.relaxing``) particle ``i`` is tied to its start by the spring ``state.tether[i]``
+    [N/mm] (run_steps).
 
     With ``plate`` (load control, :class:`kernels.records.Loading`) the position of the wall
     ``loading.wall`` is one more unknown, ``off_new[wall]``: the particles it supports move with it,
@@ -466,7 +469,6 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     fext = particles.fext
     relaxing = state.relaxing[0] != 0
     tether = state.tether
-    krylov = _uses_krylov(work, numerics)
     # The tangent is factored in place and the two buffers exchange roles (no copy of the band):
     # ``ab`` receives the next assembly, ``abf`` holds the factor at hand.
     ab = work.abf if work.swapped[0] else work.ab
@@ -488,7 +490,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     # (Golub and Van Loan, Matrix Computations, 4th ed., 2.1.4), m = the sliding axes, so Newton
     # keeps its quadratic convergence (docs/model.md, Wall laws).
     nslip = 0
-    if friction:
+    if friction is not None:
         for i in range(n):
             for a in range(dim):
                 w = contacts.tangent[i, a]
@@ -581,10 +583,10 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         frozen = it >= FREEZE_AFTER
         # a sparse lattice's band is only read on the factor's pattern: zero that alone (the rest
         # stays the zeros it was allocated with), not the whole band (n hb: n^1.5)
-        clear = not work.sp_on
-        if not clear:
-            for s in range(work.sp_Ai.shape[0]):
-                ab[work.sp_br[s], work.sp_bk[s]] = 0.0
+        clear = sparse is None
+        if sparse is not None:
+            for s in range(sparse.Ai.shape[0]):
+                ab[sparse.br[s], sparse.bk[s]] = 0.0
         if dim == 2:  # the planar lattice written out; D x D blocks otherwise
             assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
                      frozen, True, clear, ab, g)
@@ -592,7 +594,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             assemble_nd(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
                         frozen, True, clear, ab, g)
         state.assemblies[0] += 1
-        if friction:
+        if friction is not None:
             friction_loads(g, perm, walls, contacts)
         if relaxing:  # the rearrangement pass's tethers to the start (run_steps)
             for i in range(n):
@@ -681,7 +683,8 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if same and res <= tol and cheap < MAX_CHEAP:
             cheap += 1  # only the correction test is left: the factor at hand will do
             refactor = False
-        elif krylov:
+        elif sparse is not None and numerics.krylov_max > 0:  # _uses_krylov, as a branch that
+            # a small lattice (sparse None) compiles without
             loose = _loose_particle(ab, hb, fixed, dim)
             if loose >= 0:
                 # a particle without bars, or with bars along one line: a mechanism every
@@ -691,7 +694,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             if work.has_factor[0] and nslip == 0 and not plate:
                 constrain(ab, hb, g, fixed)  # KRYLOV_ETA: conjugate gradients on the factor at hand
                 atol = max(KRYLOV_ETA * rfree, KRYLOV_SHARE * tol * fref)
-                its = _krylov(work, ab, ndof, g, fixed, du, atol, numerics.krylov_max)
+                its = _krylov(sparse, ab, ndof, g, fixed, du, atol, numerics.krylov_max)
                 if its >= 0:
                     state.krylov[0] += its
                     solved = True
@@ -713,7 +716,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             constrain(ab, hb, g, fixed)
             ab, abf = abf, ab
             work.swapped[0] = not work.swapped[0]
-            bad = _factor(work, abf, ndof, hb, dim)
+            bad = _factor(work, sparse, abf, ndof, hb, dim)
             state.factorisations[0] += 1
             if bad >= 0:
                 work.has_factor[0] = False
@@ -725,18 +728,18 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if not solved:
             for r in range(ndof):
                 du[r] = 0.0 if fixed[r] else g[r]
-            _solve(work, abf, ndof, hb, du)
+            _solve(work, sparse, abf, ndof, hb, du)
         if nslip > 0:
-            _woodbury(work, abf, hb, slip_b, wbuf, du)
+            _woodbury(work, sparse, abf, hb, slip_b, wbuf, du)
         dn = 0.0
         if plate:
             for r in range(ndof):
                 bvec[r] = 0.0 if fixed[r] else cvec[r]
             for k in range(nslip):
                 bvec[slip_b[k]] += fcol[k]
-            _solve(work, abf, ndof, hb, bvec)
+            _solve(work, sparse, abf, ndof, hb, bvec)
             if nslip > 0:
-                _woodbury(work, abf, hb, slip_b, wbuf, bvec)
+                _woodbury(work, sparse, abf, hb, slip_b, wbuf, bvec)
             ca = 0.0
             cb = 0.0
             for r in range(ndof):
@@ -852,6 +855,14 @@ def _tighten(u, rp, load, kv, tether, share, grow):
 
 
 @njit(cache=True)
+def _copy_1d(dst, src, m):
+    """``dst[:m] = src[:m]`` as a loop: a slice copy compiles a shape check that formats an error
+    message, seconds of compile time for eight copies (docs/performance.md, Cold compile)."""
+    for k in range(m):
+        dst[k] = src[k]
+
+
+@njit(cache=True)
 def _copy_2d(dst, src):
     """``dst[:] = src`` for (n, D) arrays, as a loop (compiles in a fraction of the slice copy)."""
     for i in range(src.shape[0]):
@@ -866,20 +877,6 @@ def _record_failure(failure, step, t, u, nb):
     failure.t[0] = t
     _copy_2d(failure.u, u)
     failure.nbars[0] = nb
-
-
-@njit(cache=True)
-def _has_friction(walls):
-    """True when a wall of the table has the FRICTION law with mu > 0.
-
-    A function of its own so that the flag reaches ``_newton`` and ``verify_supports`` typed as
-    ``bool``: a local ``friction = False`` set in a loop is first seen as the literal ``False``, and
-    Numba compiled a second copy of each for it.
-    """
-    for w in range(walls.law.shape[0]):
-        if walls.law[w] == FRICTION and walls.mu[w] > 0.0:
-            return True
-    return False
 
 
 @njit(cache=True)
@@ -993,7 +990,7 @@ RECORD_LOG_SHARE = 0.05
 @njit(cache=True)
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
-    bars, work, failure, rec, loading,
+    bars, work, sparse, failure, rec, loading, friction,
 ):  # fmt: skip
     """Advance the compaction; returns one of the codes DONE, REBUILD, STOP, SINGULAR,
     NO_CONVERGENCE, UNSETTLED, COINCIDENT, TOO_FAR, OVERLOADED.
@@ -1008,6 +1005,12 @@ def run_steps(
     at ``loading.rows`` (at events, log-spaced in time within each phase, and each
     ``loading.record_dz`` of plate travel) instead of at ``schedule.record_t``, a full buffer and the
     end of each hold return STOP (``loading.held``), and the end of the last hold returns DONE.
+
+    ``sparse`` (:class:`kernels.records.Sparse`) holds the sparse factor of a large lattice and
+    ``friction`` (kernels.records.wall_friction) marks a table with a Coulomb wall. Either is None
+    when the scene does without it, and the loop is then compiled without that code: a Numba
+    function is compiled for the types of its arguments, and a branch on ``x is None`` of an
+    argument is pruned before typing (docs/performance.md, Cold compile).
     """
     n = pos.shape[0]
     dim = pos.shape[1]
@@ -1019,7 +1022,6 @@ def run_steps(
     saved_sup = np.empty((n, dim), np.int64)
     saved_tan = np.empty((n, dim), np.int64)
     saved_slip = np.empty((n, dim))
-    friction = _has_friction(walls)
     lo = np.empty(dim)
     hi = np.empty(dim)
     counts = np.zeros(4, np.int64)
@@ -1029,7 +1031,7 @@ def run_steps(
     edge_w = lattice.edge_w
     # the factor of the tangent is kept across iterations and steps of this call (kernels.records.Work);
     # a sparse factor across calls too, as the preconditioner of the conjugate gradients (KRYLOV_ETA)
-    krylov = _uses_krylov(work, numerics)
+    krylov = _uses_krylov(sparse, numerics)
     if not krylov:
         work.has_factor[0] = False
         work.fixed_f[:] = False
@@ -1215,17 +1217,17 @@ def run_steps(
                         for i in range(n):
                             if sup[i, pax] == pw:
                                 contacts.prescribed[i, pax] = u[i, pax]
-                    work.g[:] = g1
-                    bars.force[:nb] = bn1[:nb]
-                    bars.law[:nb] = bt1[:nb]
-                    bars.length[:nb] = bd1[:nb]
+                    _copy_1d(work.g, g1, g1.shape[0])
+                    _copy_1d(bars.force, bn1, nb)
+                    _copy_1d(bars.law, bt1, nb)
+                    _copy_1d(bars.length, bd1, nb)
                     res = res1
                     fref = fref1
                 else:
                     # a re-solve after a support change starts from the last solution
                     status, its, res, fref, drel = _newton(
                         x0, u, bars, nb, lattice, particles, mat, numerics, dt_s, walls,
-                        contacts, work, state, friction, loading, plate and not capped, force,
+                        contacts, work, sparse, state, friction, loading, plate and not capped, force,
                         off_new,
                     )
                     if status == NEWTON_SINGULAR:
@@ -1241,10 +1243,10 @@ def run_steps(
                         _copy_2d(u1, u)
                         _copy_2d(sup1, sup)
                         _copy_2d(slip1, contacts.slip)
-                        g1[:] = work.g
-                        bn1[:nb] = bars.force[:nb]
-                        bt1[:nb] = bars.law[:nb]
-                        bd1[:nb] = bars.length[:nb]
+                        _copy_1d(g1, work.g, g1.shape[0])
+                        _copy_1d(bn1, bars.force, nb)
+                        _copy_1d(bt1, bars.law, nb)
+                        _copy_1d(bd1, bars.length, nb)
                         res1 = res
                         fref1 = fref
                         off1 = off_new[pw]

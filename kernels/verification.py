@@ -224,7 +224,8 @@ def verify_supports(
     was caught), except on a particle caught again after a release: that one is held normal to the
     wall only until the step ends.
 
-    With ``friction`` (a FRICTION wall in the table), Coulomb's law is verified on each tangential
+    With ``friction`` (not None: a FRICTION wall in the table, kernels.records.wall_friction),
+    Coulomb's law is verified on each tangential
     contact of a friction wall: a sticking axis whose holding force ``|T|`` passes ``mu N`` (plus
     ``ftol``) slides, in the direction of the force that the hold resisted; a sliding axis that
     moved back against its sliding direction (by more than ``ctol``) sticks. On the last loop
@@ -253,7 +254,7 @@ def verify_supports(
                     released[i] += 1
                     changes += 1
                     _release_tangents(i, w, contacts)
-        if friction and allow_release:
+        if friction is not None and allow_release:
             tan = contacts.tangent
             slip = contacts.slip
             for b in range(dim):

@@ -15,7 +15,7 @@ from ensemble.compaction import _sparse_structure, compact
 from ensemble.config import load_config
 from ensemble.lattice import triangulate
 from ensemble.packing import pack
-from kernels.records import new_work
+from kernels.records import new_sparse, new_work
 from kernels.solve import band_to_dense
 from kernels.sparse import band_pattern, minimum_degree
 from kernels.stepper import _factor as _factor_band
@@ -60,16 +60,18 @@ def _add_bar(ab, hb, tri, x, y, i, j, k, kv):
 
 def _factor(tri, ab, hb):
     """The stepper's own sparse path on ``ab``: the structure compact() builds for a lattice
-    (ensemble.compaction._sparse_structure), its Work, and kernels.stepper._factor; returns the
-    failing band row (-1: none) and the Work holding the factor (kernels.stepper._solve)."""
+    (ensemble.compaction._sparse_structure), its records, and kernels.stepper._factor; returns the
+    failing band row (-1: none) and the Work and Sparse records holding the factor
+    (kernels.stepper._solve)."""
     n = ab.shape[0] // 2
-    work = new_work(ab.shape[0], hb, _sparse_structure(tri, n))
-    return _factor_band(work, ab.copy(), ab.shape[0], hb, 2), work
+    work = new_work(ab.shape[0], hb)
+    sparse = new_sparse(ab.shape[0], _sparse_structure(tri, n))
+    return _factor_band(work, sparse, ab.copy(), ab.shape[0], hb, 2), (work, sparse)
 
 
 def _solve_band(work, ab, hb, b):
     x = b.copy()
-    _solve(work, ab, ab.shape[0], hb, x)
+    _solve(*work, ab, ab.shape[0], hb, x)
     return x
 
 
@@ -79,9 +81,9 @@ def test_minimum_degree_is_a_permutation_and_cuts_the_fill():
     x, y, tri, ab, hb = _lattice_matrix(30)
     order = minimum_degree(len(x), tri.edge_i, tri.edge_j)
     assert np.array_equal(np.sort(order), np.arange(len(x)))
-    bad, work = _factor(tri, ab, hb)
+    bad, (_, sparse) = _factor(tri, ab, hb)
     assert bad == -1
-    assert work.sp_Lp[-1] < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
+    assert sparse.Lp[-1] < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
 
 
 @pytest.mark.parametrize("contrast", [1.0, 1e9, 1e11])
@@ -185,13 +187,13 @@ def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
         _add_bar(ab1, hb, tri, x, y, tri.edge_i[10 * e], tri.edge_j[10 * e], stiff, 0.0)
     K1 = band_to_dense(ab1, hb)
     nd = K1.shape[0]
-    bad, work = _factor(tri, ab0, hb)
+    bad, (_, sparse) = _factor(tri, ab0, hb)
     assert bad == -1
-    q = work.sp_q
-    A1 = ab1[work.sp_br, work.sp_bk]  # the stepper's gather
+    q = sparse.q
+    A1 = ab1[sparse.br, sparse.bk]  # the stepper's gather
     v = np.random.default_rng(2).standard_normal(nd)
     out = np.empty(nd)
-    sym_matvec(nd, work.sp_Ap, work.sp_Ai, A1, v[np.argsort(q)], out)
+    sym_matvec(nd, sparse.Ap, sparse.Ai, A1, v[np.argsort(q)], out)
     P = np.zeros((nd, nd))
     P[q, np.arange(nd)] = 1.0  # band row r -> sparse row q[r]
     np.testing.assert_allclose(out, (P @ K1 @ P.T) @ v[np.argsort(q)], rtol=1e-12, atol=1e-12 * np.abs(K1).max())
@@ -202,11 +204,11 @@ def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
 
     def pcg(A, max_it):
         xs = np.empty(nd)
-        its = ldl_pcg(nd, work.sp_Ap, work.sp_Ai, A, work.sp_Lp, work.sp_Li, work.sp_Lx, work.sp_Dinv,
+        its = ldl_pcg(nd, sparse.Ap, sparse.Ai, A, sparse.Lp, sparse.Li, sparse.Lx, sparse.Dinv,
                       bs, xs, np.zeros((4, nd)), atol, max_it)  # fmt: skip
         return its, xs[q]
 
-    A0 = ab0[work.sp_br, work.sp_bk]  # the stepper's gather
+    A0 = ab0[sparse.br, sparse.bk]  # the stepper's gather
     its, sol = pcg(A0, 5)  # the exact preconditioner: one iteration, if its answer meets atol at all
     assert its == 1 or (contrast > 1.0 and its == -1)  # a direct solve's residual is eps cond(K0) |b|
     if its == 1:
