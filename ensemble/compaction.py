@@ -378,7 +378,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         )  # fmt: skip
         loading.phase[0] = 0 if ramp_t > 0.0 else 1
     else:
-        loading = R.new_loading(S.N_PRED_HISTORY)
+        loading = None  # displacement control: run_steps is compiled without the plate's code
     held: list[dict] = []  # load control: the state at the end of each hold
     contacts = R.new_contacts(n, DIM, n_walls)  # kept across triangulation rebuilds
     snapshots: list[pd.DataFrame] = []

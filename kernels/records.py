@@ -212,15 +212,16 @@ class Schedule(NamedTuple):
 class Loading(NamedTuple):
     """Load control (docs/model.md, Load control): a wall that is a rigid plate under a force schedule.
 
-    With ``wall >= 0`` that wall does not follow ``offset + rate t``: its position along its axis is
+    The wall ``wall`` does not follow ``offset + rate t``: its position along its axis is
     one more unknown of the Newton solve, tied to the particles it supports, and its equation is
     the balance of the plate, ``R = F(t)`` (the packing's reaction ``R`` against the applied force
     ``F``). ``F`` climbs from one level to the next over ``ramp`` and is then held until the plate's
     speed falls below ``settle`` or for ``hold``, whichever comes first (the dead-weight test of
-    section 6). ``wall = -1``: displacement control, none of this is used.
+    section 6). Under displacement control the kernels take None instead of a Loading record, and
+    are then compiled without the plate's code (kernels.stepper.run_steps).
     """
 
-    wall: int  # the loaded wall (the piston), or -1: displacement control
+    wall: int  # the loaded wall (the piston)
     levels: np.ndarray  # (L,) the applied force after each weight is placed [N]
     ramp: float  # the time over which each weight is applied [ticks]
     hold: float  # the longest hold of a level [ticks]
@@ -434,11 +435,11 @@ def new_failure(n: int, dim: int) -> Failure:
     )
 
 
-def new_loading(history: int, wall: int = -1, levels=(), ramp: float = 0.0, hold: float = 0.0,
+def new_loading(history: int, wall: int, levels=(), ramp: float = 0.0, hold: float = 0.0,
                 settle: float = 0.0, overlap_limit: float = np.inf,
                 record_dz: float = np.inf, offset_limit: float = np.inf,
                 max_speed: float = np.inf) -> Loading:  # fmt: skip
-    """A Loading record; the default (``wall = -1``) is displacement control."""
+    """A Loading record: load control on ``wall`` (displacement control passes None instead)."""
     return Loading(
         wall=int(wall),
         levels=np.asarray(levels, np.float64).reshape(-1) if len(levels) else np.zeros(1),

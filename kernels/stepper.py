@@ -530,7 +530,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     # enter the plate's equation but not its coupling: w = c - kv 1_V). With a = K_ff^-1 g_f and
     # b = K_ff^-1 c (one more solve with the factor at hand): dv = (s (F - R) - w^T a) /
     # (kpp - w^T b) (the Schur complement: the packing's stiffness under the plate), du_f = a - b dv.
-    pw = loading.wall
+    pw = loading.wall if loading is not None else 0
     pax = walls.axis[pw] if plate else 0
     psg = walls.sign[pw] if plate else 1.0
     npl = 0
@@ -606,7 +606,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                             g[p + a] -= c * u[i, a]
                             ab[p + a, hb] += c
         kpp = 0.0
-        if plate:
+        if loading is not None and plate:
             for r in range(ndof):
                 cvec[r] = 0.0
             for k in range(npl):
@@ -648,7 +648,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         for i in range(n):
             for a in range(dim):
                 fl += fext[i, a] * fext[i, a]
-        if plate:
+        if loading is not None and plate:
             rfree += e_pl * e_pl
             fl += force * force
         fref = np.sqrt(rfix) + np.sqrt(fl)
@@ -670,7 +670,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 for a in range(dim):
                     if not fixed[p + a]:
                         u[i, a] -= half * du[p + a]
-            if plate:
+            if loading is not None and plate:
                 _move_plate(u, contacts, pw, pax, psg, off_new, -half * dv)
             lam = half
             dnorm *= 0.5
@@ -732,7 +732,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if nslip > 0:
             _woodbury(work, sparse, abf, hb, slip_b, wbuf, du)
         dn = 0.0
-        if plate:
+        if loading is not None and plate:
             for r in range(ndof):
                 bvec[r] = 0.0 if fixed[r] else cvec[r]
             for k in range(nslip):
@@ -773,7 +773,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             for r in range(ndof):
                 du[r] *= shrink
             state.trust_clips[0] += 1
-        if plate:
+        if loading is not None and plate:
             _move_plate(u, contacts, pw, pax, psg, off_new, dv)
             dn += npl * dv * dv
         un = 0.0
@@ -1000,7 +1000,7 @@ def run_steps(
     of its index). The bars of the last step are left in ``bars`` (``state.nbars`` of them) for
     snapshots. A failure fills ``failure``.
 
-    Under load control (``loading.wall >= 0``, :class:`kernels.records.Loading`) that wall is a plate
+    Under load control (``loading`` not None, :class:`kernels.records.Loading`) its wall is a plate
     whose position is solved for, under the force schedule of ``loading``; the records are written
     at ``loading.rows`` (at events, log-spaced in time within each phase, and each
     ``loading.record_dz`` of plate travel) instead of at ``schedule.record_t``, a full buffer and the
@@ -1068,13 +1068,16 @@ def run_steps(
     # the smallest sub-step a cut-back may take [ticks]; ROUNDOFF-proof against halvings of dt
     dt_floor = schedule.dt * numerics.min_substep_ratio * (1.0 - 1e-12)
     adaptive = schedule.step_tol > 0.0
-    load_on = loading.wall >= 0
-    pw = loading.wall if load_on else 0
+    # load control (None: displacement control, and the loop is compiled without the plate's code;
+    # each branch that reads ``loading`` tests ``loading is not None`` first, which Numba prunes)
+    load_on = loading is not None
+    pw = loading.wall if loading is not None else 0
     pax = walls.axis[pw]
     psg = walls.sign[pw]
-    n_levels = loading.levels.shape[0]
+    n_levels = loading.levels.shape[0] if loading is not None else 0
     seat_step = -1  # the step at which the plate was last put down on the packing
-    loading.held[0] = 0
+    if loading is not None:
+        loading.held[0] = 0
     off1 = 0.0
     while state.t[0] < schedule.t_end:
         step = state.step[0] + 1
@@ -1086,7 +1089,7 @@ def run_steps(
             t_next = schedule.record_t[rk]
         if sk < nstop and schedule.stop_t[sk] < t_next:
             t_next = schedule.stop_t[sk]
-        if load_on:
+        if loading is not None:
             te = _phase_end(loading)
             if t_old < te < t_next:
                 t_next = te
@@ -1128,7 +1131,7 @@ def run_steps(
         plate = load_on and state.relaxing[0] == 0  # in a rearrangement pass the plate is held
         force = 0.0
         pl_pred = 0.0
-        if plate:
+        if loading is not None and plate:
             force = _applied_force(loading, t_new)
             on = False
             for i in range(n):
@@ -1146,8 +1149,11 @@ def run_steps(
             pl_pred = _plate_prediction(loading, dt)
             off_new[pw] = off_old[pw] + pl_pred
         seated = seat_step == step  # in this attempt or an earlier one of the same step
-        cap_inc = loading.max_speed * dt  # the plate's largest inward increment of the step
-        capped = plate and loading.capped[0] != 0
+        cap_inc = 0.0  # the plate's largest inward increment of the step
+        capped = False
+        if loading is not None:
+            cap_inc = loading.max_speed * dt
+            capped = plate and loading.capped[0] != 0
         switches = 0
         if step == 1:
             assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
@@ -1264,7 +1270,7 @@ def run_steps(
                 if changes != 0:
                     # the last re-solve still left a particle through a wall: never accept it
                     fail_code = UNSETTLED
-                elif plate and switches < MAX_CAP_SWITCHES:
+                elif loading is not None and plate and switches < MAX_CAP_SWITCHES:
                     # the plate's speed limit (docs/model.md, Load control): a plate that would move
                     # inward faster than Loading.max_speed moves at it, driven like the piston of
                     # displacement control; a capped plate on which the packing pushes back more
@@ -1353,7 +1359,7 @@ def run_steps(
         if adaptive and fail_code == DONE and not relaxing:
             if predictor.count[0] >= PRED_NEEDS[1]:
                 err = _step_error(u, sup, hist, wts, predictor.kind[0], rp) / schedule.step_tol
-            if plate and loading.count[0] >= 2 and not seated:  # the plate's own error
+            if loading is not None and plate and loading.count[0] >= 2 and not seated:  # its own error
                 e = abs(off_new[pw] - off_old[pw] - pl_pred) / (numerics.scale * schedule.step_tol)
                 err = max(err, e)
             if err > 1.0 and state.jumped[0] == 0 and 0.5 * dt >= dt_floor:
@@ -1476,7 +1482,7 @@ def run_steps(
             if res > state.max_residual[0]:
                 state.max_residual[0] = res
             state.last_residual[0] = res
-            if plate:  # the plate stays where the step left it, and its history grows
+            if loading is not None and plate:  # the plate stays where the step left it
                 inc = off_new[pw] - off_old[pw]
                 walls.offset[pw] = off_new[pw]
                 for k in range(loading.hist.shape[0] - 1, 0, -1):
@@ -1495,7 +1501,8 @@ def run_steps(
                                          numerics.overlap_rtol)
         if worst > state.max_overlap[0]:
             state.max_overlap[0] = worst
-        if load_on and (worst > loading.overlap_limit or walls.offset[pw] > loading.offset_limit):
+        if loading is not None and (worst > loading.overlap_limit
+                                    or walls.offset[pw] > loading.offset_limit):
             _record_failure(failure, step, t_new, u, nb)
             return OVERLOADED
         if relaxing:
@@ -1511,7 +1518,7 @@ def run_steps(
         state.step[0] = step
         state.nbars[0] = nb_lattice
         steps_this_call += 1
-        if load_on:
+        if loading is not None:
             ph_t0 = loading.t0[0]
             level = loading.level[0]
             event = _advance_phase(loading, t_new)
