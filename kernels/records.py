@@ -14,6 +14,12 @@ Time is state: the clock counts **ticks**, one tick being the configured step ``
 (``Schedule.dt_s`` seconds). A fixed-step run advances one tick a step, so its times are exact integers
 and the piston position ``offset + rate t`` is the same product as the step count times the piston
 step; a step cut in halves would land on exact binary fractions of a tick.
+
+What a scene may do without is an argument of its own that is None when it does: the sparse
+factor (:class:`Sparse`), load control (:class:`Loading`) and the Coulomb walls
+(:func:`wall_friction`). Numba compiles a kernel for the types of its arguments and prunes a branch
+on ``x is None`` of an argument before typing, so a scene's loop is compiled without the code it
+does not run (docs/performance.md, Cold compile).
 """
 
 from __future__ import annotations
