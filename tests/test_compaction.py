@@ -6,6 +6,8 @@ once the kernels are compiled.
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 
@@ -402,3 +404,46 @@ def test_two_centres_on_one_spot_stop_with_both_named():
     snap = err.value.snapshot
     parts = snap[snap.kind == "particle"]
     assert len(parts) == 4 and (parts[["ux_mm", "uy_mm"]].to_numpy() == 0.0).all()
+
+
+class _Stopped(Exception):
+    pass
+
+
+@pytest.mark.parametrize(
+    "over, given",
+    [
+        ({}, set()),
+        ({"walls.side": "friction", "walls.side_friction": 0.5}, {"friction"}),
+        ({"walls.side": "friction", "walls.side_friction": 0.0}, set()),  # mu = 0 is smooth
+        ({"walls.floor": "fixed"}, set()),  # a held wall needs no sliding contacts
+        ({"compaction.sparse_min_dof": 0}, {"sparse"}),
+        ({"loading.mode": "load", "loading.loads_N": [1.0], "loading.hold_s": 1.0}, {"loading"}),
+    ],
+)
+def test_the_loop_gets_none_for_what_the_scene_does_without(monkeypatch, over, given):
+    """compact() hands run_steps the sparse factor, the Coulomb walls' marker and the load
+    control record only for a scene that uses them, None otherwise: with None the loop is compiled
+    without that code (kernels.records; docs/performance.md, Cold compile). A stand-in for
+    run_steps records what it was given, so nothing here compiles the loop."""
+    import kernels.stepper as S
+    from kernels import records as R
+
+    seen = {}
+    params = inspect.signature(S.run_steps.py_func)
+
+    def stand_in(*args):
+        bound = params.bind(*args).arguments
+        seen.update({k: bound[k] for k in ("sparse", "loading", "friction")})
+        raise _Stopped
+
+    monkeypatch.setattr(S, "run_steps", stand_in)
+    r = 1.0
+    gx, gy = np.meshgrid(np.arange(5) * 2 * r + r, np.arange(5) * 2 * r + r)
+    p = Packing(gx.ravel(), gy.ravel(), np.full(25, 0.8), np.full(25, r), 10.0, 10.0)
+    with pytest.raises(_Stopped):
+        compact(apply_overrides(make_cfg(), over), p)
+    assert {k for k, v in seen.items() if v is not None} == given
+    assert seen["sparse"] is None or isinstance(seen["sparse"], R.Sparse)
+    assert seen["loading"] is None or isinstance(seen["loading"], R.Loading)
+    assert seen["friction"] is None or seen["friction"][R.LEFT] == 0.5
