@@ -1,0 +1,202 @@
+"""Would two threads pay inside one realization? The assembly with its bar laws on both cores.
+
+    python benchmarks/prange_assembly.py [--widths 60 480] [--repeat 7]
+
+The scale issue asks whether one realization should use both cores (numba ``prange``), and only
+where it pays (docs/performance.md, Scale). Of a step's parts only the bar laws are independent
+from bar to bar: the factorisation (QDLDL's up-looking columns) and the triangular solves are
+sequential, and the scatter of the bars into the tangent writes rows that neighbouring bars
+share. So this script measures the most a thread pool can win in stage 2: the assembly of the
+package (kernels.assembly.assemble, forces and tangent, the band cleared on its own as the sparse
+path does) against a two-phase variant written here, the bar laws in a ``prange`` loop into
+per-bar arrays and then the same serial scatter, on 1 and on 2 threads, for paper-section4's
+grading in square boxes (the lattice and the increment of benchmarks/fill_orderings.py). It
+prints the median of ``--repeat`` calls each and checks that the variant's forces and tangent are
+the package's to the last bit. The variant is not in the package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from ensemble.compaction import step_schedule
+from ensemble.config import load_config
+from ensemble.lattice import triangulate
+from ensemble.packing import pack
+from ensemble.realization import make_rng
+from ensemble.runner import realization_seed
+from kernels.assembly import (
+    KEEP_STATE,
+    _loads_and_wall_bars,
+    assemble,
+    materials_record,
+    particles_record,
+)
+from kernels.contact import predicted_angle
+from kernels.lattice import filter_bars
+from kernels.laws import bar_force_warm
+from kernels.records import NO_WALL, new_bars
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@njit(parallel=True, cache=True)
+def _bar_laws(x0, u, bars, nbars, particles, materials, dt, out):
+    """Each bar's law (kernels.assembly.assemble's loop, unfrozen) on the thread pool: ``out[e]`` =
+    (N, kt, law, nx, ny); the angle state ``bars.w`` is per bar, so the bars are independent."""
+    rc = particles.rc
+    rp = particles.rp
+    pcls = particles.pcls
+    for e in prange(nbars):
+        i = bars.i[e]
+        j = bars.j[e]
+        dx = x0[j, 0] - x0[i, 0]
+        dy = x0[j, 1] - x0[i, 1]
+        d0 = (dx * dx + dy * dy) ** 0.5
+        nx = dx / d0
+        ny = dy / d0
+        d = d0 + nx * (u[j, 0] - u[i, 0]) + ny * (u[j, 1] - u[i, 1])
+        bw = bars.w
+        wg = predicted_angle(d, bw[e, 0], bw[e, 1], bw[e, 2])
+        ci = pcls[i]
+        cj = pcls[j]
+        N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks,
+                                           materials.E, materials.eta, dt, materials.kv,
+                                           particles.peak_d[ci, cj], particles.peak_lc[ci, cj], wg)
+        if w != KEEP_STATE:
+            bw[e, 0] = d
+            bw[e, 1] = w
+            bw[e, 2] = dw
+        bars.force[e] = N
+        bars.law[e] = typ
+        bars.length[e] = d
+        out[e, 0] = N
+        out[e, 1] = kt
+        out[e, 2] = nx
+        out[e, 3] = ny
+
+
+@njit(cache=True)
+def _scatter(bars, nbars, perm, hb, kv, out, ab, g):
+    """The serial half: each bar's force and 2 x 2 blocks into ``g`` and the band (as assemble)."""
+    for e in range(nbars):
+        N = out[e, 0]
+        kt = out[e, 1]
+        nx = out[e, 2]
+        ny = out[e, 3]
+        pi = 2 * perm[bars.i[e]]
+        pj = 2 * perm[bars.j[e]]
+        g[pi] -= N * nx
+        g[pi + 1] -= N * ny
+        g[pj] += N * nx
+        g[pj + 1] += N * ny
+        if kt < kv:
+            kt = kv
+        kxx = kt * nx * nx
+        kxy = kt * nx * ny
+        kyy = kt * ny * ny
+        ab[pi, hb] += kxx
+        ab[pi + 1, hb - 1] += kxy
+        ab[pi + 1, hb] += kyy
+        ab[pj, hb] += kxx
+        ab[pj + 1, hb - 1] += kxy
+        ab[pj + 1, hb] += kyy
+        lo = pi if pi > pj else pj
+        hi = pj if pi > pj else pi
+        ab[lo, hb - (lo - hi)] -= kxx
+        ab[lo, hb - (lo - hi - 1)] -= kxy
+        ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
+        ab[lo + 1, hb - (lo - hi)] -= kyy
+
+
+def _scene(width: float):
+    cfg = load_config(ROOT / "configs" / "paper-section4.toml",
+                      {"scene.width_mm": width, "scene.height_mm": width, "compaction.dt_s": 1e-3})  # fmt: skip
+    p = pack(cfg, make_rng(realization_seed(cfg.ensemble.seed, "", 3)))
+    x, y, rc, rp = p.x_mm, p.y_mm, p.r_core_mm, p.r_mm
+    n = len(x)
+    tri = triangulate(x, y)
+    pos = np.column_stack([x, y])
+    keep = np.zeros(len(tri.edge_i), np.int64)
+    nb = filter_bars(pos, rp, tri.edge_i, tri.edge_j, cfg.compaction.bar_cutoff, keep)
+    bars = new_bars(nb)
+    bars.i[:nb] = tri.edge_i[keep[:nb]]
+    bars.j[:nb] = tri.edge_j[keep[:nb]]
+    bars.w[:] = -1.0
+    _, dz, dt = step_schedule(cfg)
+    u = np.zeros((n, 2))
+    u[:, 1] = -dz * y / y.max()
+    m = cfg.materials
+    materials = materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa,
+                                 m.binder_viscosity_MPa_s, m.virtual_stiffness_N_per_mm)  # fmt: skip
+    return pos, u, bars, nb, tri, particles_record(rc, rp), materials, dt
+
+
+def _median_ms(f, repeat: int) -> float:
+    f()
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(ts)
+
+
+def _measure(width: float, repeat: int) -> None:
+    pos, u, bars, nb, tri, particles, materials, dt = _scene(width)
+    n = pos.shape[0]
+    hb = int(tri.hb)
+    virtual = np.full((n, 2), NO_WALL, np.int64)
+    ab = np.zeros((2 * n, hb + 1))
+    g = np.zeros(2 * n)
+    out = np.zeros((nb, 4))
+
+    def serial():
+        ab[:] = 0.0
+        assemble(pos, u, bars, nb, tri.perm, hb, particles, materials, dt, virtual, False, True,
+                 False, ab, g)  # fmt: skip
+
+    def two_phase():
+        ab[:] = 0.0
+        _loads_and_wall_bars(pos, u, tri.perm, hb, particles, materials.kv, virtual, True, False,
+                             ab, g)  # fmt: skip
+        _bar_laws(pos, u, bars, nb, particles, materials, dt, out)
+        _scatter(bars, nb, tri.perm, hb, materials.kv, out, ab, g)
+
+    w0 = bars.w.copy()  # the angle solves start from the bars' last state: the same for both
+    serial()
+    ab_ref, g_ref = ab.copy(), g.copy()
+    # the band clear is timed apart and taken off: the sparse path clears its pattern only
+    clear = _median_ms(lambda: ab.__setitem__(slice(None), 0.0), repeat)
+    t_serial = _median_ms(serial, repeat) - clear
+    times = {}
+    for threads in (1, 2):
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        bars.w[:] = w0
+        two_phase()
+        assert np.array_equal(ab, ab_ref) and np.array_equal(g, g_ref), "not the package's sums"
+        times[threads] = _median_ms(two_phase, repeat) - clear
+    print(f"{width:.0f} mm box, {n} particles, {nb} bars: assembly {t_serial:.3f} ms (package), "
+          f"two-phase {times[1]:.3f} ms on 1 thread, {times[2]:.3f} ms on 2 "
+          f"({t_serial / times[2]:.2f} x faster than the package's)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--widths", type=float, nargs="+", default=[60.0, 480.0])
+    ap.add_argument("--repeat", type=int, default=7)
+    args = ap.parse_args()
+    print(f"numba: {numba.config.NUMBA_NUM_THREADS} threads available")
+    for width in args.widths:
+        _measure(width, args.repeat)
+
+
+if __name__ == "__main__":
+    main()
