@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,10 +32,14 @@ from kernels.lattice import filter_bars
 from kernels.records import NO_WALL, new_bars
 from kernels.solve import PIVOT_RTOL, band_cholesky
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def tangent(width: float):
-    """The banded tangent (lower band, diagonal last) of one box, and its half-band."""
-    cfg = load_config("configs/paper-section4.toml",
+
+def scene(width: float):
+    """Paper-section4's packing (realization seed 3) in a square box of ``width`` mm, its bars, and
+    a uniform compression increment of one step: ``(pos, u, bars, nb, tri, particles, materials,
+    dt)``, the arguments of kernels.assembly.assemble."""
+    cfg = load_config(ROOT / "configs" / "paper-section4.toml",
                       {"scene.width_mm": width, "scene.height_mm": width, "compaction.dt_s": 1e-3})  # fmt: skip
     p = pack(cfg, make_rng(realization_seed(cfg.ensemble.seed, "", 3)))
     x, y, rc, rp = p.x_mm, p.y_mm, p.r_core_mm, p.r_mm
@@ -47,16 +52,23 @@ def tangent(width: float):
     bars.i[:nb] = tri.edge_i[keep[:nb]]
     bars.j[:nb] = tri.edge_j[keep[:nb]]
     bars.w[:] = -1.0
-    hb = tri.hb
-    ab = np.zeros((2 * n, hb + 1))
-    g = np.zeros(2 * n)
-    m = cfg.materials
     _, dz, dt = step_schedule(cfg)
     u = np.zeros((n, 2))
     u[:, 1] = -dz * y / y.max()
+    m = cfg.materials
     materials = materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa,
                                  m.binder_viscosity_MPa_s, m.virtual_stiffness_N_per_mm)  # fmt: skip
-    assemble(pos, u, bars, nb, tri.perm, hb, particles_record(rc, rp), materials, dt,
+    return pos, u, bars, nb, tri, particles_record(rc, rp), materials, dt
+
+
+def tangent(width: float):
+    """The banded tangent (lower band, diagonal last) of one box, and its half-band."""
+    pos, u, bars, nb, tri, particles, materials, dt = scene(width)
+    n = pos.shape[0]
+    hb = tri.hb
+    ab = np.zeros((2 * n, hb + 1))
+    g = np.zeros(2 * n)
+    assemble(pos, u, bars, nb, tri.perm, hb, particles, materials, dt,
              np.full((n, 2), NO_WALL, np.int64), False, True, True, ab, g)  # fmt: skip
     ab[:, hb] += 1e-6 * np.maximum(ab[:, hb], 1e-12) + 1e-9  # no supports: regularise the diagonal
     return ab, hb, n

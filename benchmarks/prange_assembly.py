@@ -20,31 +20,21 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from pathlib import Path
 
 import numba
 import numpy as np
+from fill_orderings import scene
 from numba import njit, prange
 
-from ensemble.compaction import step_schedule
-from ensemble.config import load_config
-from ensemble.lattice import triangulate
-from ensemble.packing import pack
-from ensemble.realization import make_rng
-from ensemble.runner import realization_seed
 from kernels.assembly import (
     KEEP_STATE,
     _loads_and_wall_bars,
     assemble,
-    materials_record,
-    particles_record,
+    stamp_planar,
 )
 from kernels.contact import predicted_angle
-from kernels.lattice import filter_bars
 from kernels.laws import bar_force_warm
-from kernels.records import NO_WALL, new_bars
-
-ROOT = Path(__file__).resolve().parents[1]
+from kernels.records import NO_WALL
 
 
 @njit(parallel=True, cache=True)
@@ -99,44 +89,7 @@ def _scatter(bars, nbars, perm, hb, kv, out, ab, g):
         g[pj + 1] += N * ny
         if kt < kv:
             kt = kv
-        kxx = kt * nx * nx
-        kxy = kt * nx * ny
-        kyy = kt * ny * ny
-        ab[pi, hb] += kxx
-        ab[pi + 1, hb - 1] += kxy
-        ab[pi + 1, hb] += kyy
-        ab[pj, hb] += kxx
-        ab[pj + 1, hb - 1] += kxy
-        ab[pj + 1, hb] += kyy
-        lo = pi if pi > pj else pj
-        hi = pj if pi > pj else pi
-        ab[lo, hb - (lo - hi)] -= kxx
-        ab[lo, hb - (lo - hi - 1)] -= kxy
-        ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
-        ab[lo + 1, hb - (lo - hi)] -= kyy
-
-
-def _scene(width: float):
-    cfg = load_config(ROOT / "configs" / "paper-section4.toml",
-                      {"scene.width_mm": width, "scene.height_mm": width, "compaction.dt_s": 1e-3})  # fmt: skip
-    p = pack(cfg, make_rng(realization_seed(cfg.ensemble.seed, "", 3)))
-    x, y, rc, rp = p.x_mm, p.y_mm, p.r_core_mm, p.r_mm
-    n = len(x)
-    tri = triangulate(x, y)
-    pos = np.column_stack([x, y])
-    keep = np.zeros(len(tri.edge_i), np.int64)
-    nb = filter_bars(pos, rp, tri.edge_i, tri.edge_j, cfg.compaction.bar_cutoff, keep)
-    bars = new_bars(nb)
-    bars.i[:nb] = tri.edge_i[keep[:nb]]
-    bars.j[:nb] = tri.edge_j[keep[:nb]]
-    bars.w[:] = -1.0
-    _, dz, dt = step_schedule(cfg)
-    u = np.zeros((n, 2))
-    u[:, 1] = -dz * y / y.max()
-    m = cfg.materials
-    materials = materials_record(m.core_stiffness_MPa_per_mm, m.binder_E_MPa,
-                                 m.binder_viscosity_MPa_s, m.virtual_stiffness_N_per_mm)  # fmt: skip
-    return pos, u, bars, nb, tri, particles_record(rc, rp), materials, dt
+        stamp_planar(ab, hb, pi, pj, kt, nx, ny)
 
 
 def _median_ms(f, repeat: int) -> float:
@@ -150,7 +103,7 @@ def _median_ms(f, repeat: int) -> float:
 
 
 def _measure(width: float, repeat: int) -> None:
-    pos, u, bars, nb, tri, particles, materials, dt = _scene(width)
+    pos, u, bars, nb, tri, particles, materials, dt = scene(width)
     n = pos.shape[0]
     hb = int(tri.hb)
     virtual = np.full((n, 2), NO_WALL, np.int64)

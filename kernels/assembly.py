@@ -154,23 +154,30 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
         # (docs/robustness.md).
         if kt < kv:
             kt = kv
-        kxx = kt * nx * nx
-        kxy = kt * nx * ny
-        kyy = kt * ny * ny
-        # diagonal blocks
-        ab[pi, hb] += kxx
-        ab[pi + 1, hb - 1] += kxy
-        ab[pi + 1, hb] += kyy
-        ab[pj, hb] += kxx
-        ab[pj + 1, hb - 1] += kxy
-        ab[pj + 1, hb] += kyy
-        # off-diagonal block -kt n n^T between i and j, stored in the lower triangle
-        lo = pi if pi > pj else pj
-        hi = pj if pi > pj else pi
-        ab[lo, hb - (lo - hi)] -= kxx
-        ab[lo, hb - (lo - hi - 1)] -= kxy
-        ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
-        ab[lo + 1, hb - (lo - hi)] -= kyy
+        stamp_planar(ab, hb, pi, pj, kt, nx, ny)
+
+
+@njit(cache=True, inline="always")
+def stamp_planar(ab, hb, pi, pj, kt, nx, ny):
+    """Add a planar bar's stiffness ``kt n n^T`` (Eq. 2-7) between the rows ``pi`` and ``pj`` of
+    its two particles to the lower band ``ab``: the two diagonal blocks and the off-diagonal one."""
+    kxx = kt * nx * nx
+    kxy = kt * nx * ny
+    kyy = kt * ny * ny
+    # diagonal blocks
+    ab[pi, hb] += kxx
+    ab[pi + 1, hb - 1] += kxy
+    ab[pi + 1, hb] += kyy
+    ab[pj, hb] += kxx
+    ab[pj + 1, hb - 1] += kxy
+    ab[pj + 1, hb] += kyy
+    # off-diagonal block -kt n n^T between i and j, stored in the lower triangle
+    lo = pi if pi > pj else pj
+    hi = pj if pi > pj else pi
+    ab[lo, hb - (lo - hi)] -= kxx
+    ab[lo, hb - (lo - hi - 1)] -= kxy
+    ab[lo + 1, hb - (lo + 1 - hi)] -= kxy
+    ab[lo + 1, hb - (lo - hi)] -= kyy
 
 
 @njit(cache=True)
