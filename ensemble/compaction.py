@@ -349,6 +349,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     )
     walls = R.box_walls(width, h0, dz, *wall_laws(cfg))
     friction = R.wall_friction(walls)  # None: run_steps compiled without the sliding contacts
+    # the adaptive steps' local error allowed (None: fixed steps, compiled without the estimate)
+    step_tol = float(c.step_tolerance) if c.adaptive else None
     n_walls = len(walls.axis)
     schedule = R.Schedule(
         t_end=float(n_steps),
@@ -358,7 +360,6 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         dt_s=float(dt),
         dt=1.0,
         ramp=float(c.gravity_ramp_s / dt),
-        step_tol=float(c.step_tolerance) if c.adaptive else 0.0,
         dt_max=float(c.dt_max_s / dt) if c.adaptive else 1.0,
     )
     rec = np.zeros((LOAD_RECORD_ROWS if load_mode else len(rec_steps), S.record_columns(n_walls)))
@@ -477,7 +478,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             code = S.run_steps(
                 pos, particles, lat.lattice, walls, contacts, materials, numerics, schedule,
                 state, lat.predictor, lat.bars, lat.work, lat.sparse, failure, rec, loading,
-                friction,
+                friction, step_tol,
             )  # fmt: skip
             step = int(state.step[0])
             if load_mode:

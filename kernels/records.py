@@ -16,8 +16,8 @@ and the piston position ``offset + rate t`` is the same product as the step coun
 step; a step cut in halves would land on exact binary fractions of a tick.
 
 What a scene may do without is an argument of its own that is None when it does: the sparse
-factor (:class:`Sparse`), load control (:class:`Loading`) and the Coulomb walls
-(:func:`wall_friction`). Numba compiles a kernel for the types of its arguments and prunes a branch
+factor (:class:`Sparse`), load control (:class:`Loading`), the Coulomb walls
+(:func:`wall_friction`) and the adaptive steps' tolerance (kernels.stepper.run_steps). Numba compiles a kernel for the types of its arguments and prunes a branch
 on ``x is None`` of an argument before typing, so a scene's loop is compiled without the code it
 does not run (docs/performance.md, Cold compile).
 """
@@ -209,9 +209,8 @@ class Schedule(NamedTuple):
     dt_s: float  # seconds per tick
     dt: float  # the step [ticks]
     ramp: float  # the external load grows linearly to Particles.fext_full over this time [ticks]
-    # adaptive steps (kernels.stepper, docs/model.md): the local error allowed, a share of each
-    # particle's radius (0: fixed steps of dt), and the largest step [ticks]
-    step_tol: float
+    # adaptive steps (kernels.stepper, docs/model.md): the largest step [ticks]; the local error
+    # allowed is run_steps' argument step_tol (None: fixed steps of dt)
     dt_max: float
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from kernels.assembly import assemble, assemble_nd, constrain
+from kernels.assembly import assemble, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import NO_WALL, Materials
@@ -86,13 +86,13 @@ HOLD_SHARE = 1e-2
 # a sub-step cut back after a failure grows back (doubles) after this many successes in a row
 GROW_AFTER = 2
 
-# Adaptive steps (Schedule.step_tol > 0; docs/model.md). The local error of a step is estimated by
+# Adaptive steps (run_steps' step_tol not None; docs/model.md). The local error of a step is estimated by
 # the difference between the Newton predictor (an explicit extrapolation of the last free
 # increments, _predict) and the solution, the largest over the particles in units of each one's
 # radius Rp: for smooth creep both the predictor's error and the backward-Euler dashpot rate's
 # (Eq. 8) local error are O(dt^2), so the difference measures the step's local error (Milne's
 # device; Hairer, Norsett and Wanner, Solving ODEs I, 2nd ed., III.5, and the step-size
-# controller of II.4). A step whose estimate exceeds Schedule.step_tol is refused and taken again
+# controller of II.4). A step whose estimate exceeds step_tol is refused and taken again
 # at dt * max(FAC_MIN, SAFETY (tol / err)^(1/2)); an accepted one sets the next step by the same
 # rule, at most FAC_MAX times longer and never past Schedule.dt_max. A refused step whose retry at
 # a shorter step shrank its estimate by less than the square root of the step ratio holds a jump
@@ -587,12 +587,10 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if sparse is not None:
             for s in range(sparse.Ai.shape[0]):
                 ab[sparse.br[s], sparse.bk[s]] = 0.0
-        if dim == 2:  # the planar lattice written out; D x D blocks otherwise
-            assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
-                     frozen, True, clear, ab, g)
-        else:
-            assemble_nd(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual,
-                        frozen, True, clear, ab, g)
+        # the planar assembly (run_steps: planar lattices; kernels.assembly.assemble_nd is the
+        # D x D one, compiled only where a lattice of another dimension calls it)
+        assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual, frozen,
+                 True, clear, ab, g)
         state.assemblies[0] += 1
         if friction is not None:
             friction_loads(g, perm, walls, contacts)
@@ -991,7 +989,7 @@ RECORD_LOG_SHARE = 0.05
 @njit(cache=True)
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
-    bars, work, sparse, failure, rec, loading, friction,
+    bars, work, sparse, failure, rec, loading, friction, step_tol,
 ):  # fmt: skip
     """Advance the compaction; returns one of the codes DONE, REBUILD, STOP, SINGULAR,
     NO_CONVERGENCE, UNSETTLED, COINCIDENT, TOO_FAR, OVERLOADED.
@@ -1007,14 +1005,22 @@ def run_steps(
     ``loading.record_dz`` of plate travel) instead of at ``schedule.record_t``, a full buffer and the
     end of each hold return STOP (``loading.held``), and the end of the last hold returns DONE.
 
-    ``sparse`` (:class:`kernels.records.Sparse`) holds the sparse factor of a large lattice and
-    ``friction`` (kernels.records.wall_friction) marks a table with a Coulomb wall. Either is None
-    when the scene does without it, and the loop is then compiled without that code: a Numba
-    function is compiled for the types of its arguments, and a branch on ``x is None`` of an
-    argument is pruned before typing (docs/performance.md, Cold compile).
+    ``sparse`` (:class:`kernels.records.Sparse`) holds the sparse factor of a large lattice,
+    ``friction`` (kernels.records.wall_friction) marks a table with a Coulomb wall, and
+    ``step_tol`` is the adaptive steps' local error allowed (a share of each particle's radius,
+    compaction.step_tolerance). Each is None when the scene does without it, and the loop is then
+    compiled without that code: a Numba function is compiled for the types of its arguments, and a
+    branch on ``x is None`` of an argument is pruned before typing (docs/performance.md, Cold
+    compile).
+
+    The lattice is planar (``pos`` is ``(n, 2)``): the triangulation checks of kernels.lattice and
+    the assembly the loop calls are those of the plane. The ``D x D`` assembly
+    (kernels.assembly.assemble_nd, tested against the planar one) joins a 3D lattice's own checks.
     """
     n = pos.shape[0]
     dim = pos.shape[1]
+    if dim != 2:
+        raise ValueError("run_steps: planar lattices only, pos must be (n, 2)")
     rc = particles.rc
     rp = particles.rp
     sup = contacts.support
@@ -1068,7 +1074,7 @@ def run_steps(
     brace_kept = np.empty(ne, np.bool_)
     # the smallest sub-step a cut-back may take [ticks]; ROUNDOFF-proof against halvings of dt
     dt_floor = schedule.dt * numerics.min_substep_ratio * (1.0 - 1e-12)
-    adaptive = schedule.step_tol > 0.0
+    adaptive = step_tol is not None
     # load control (None: displacement control, and the loop is compiled without the plate's code;
     # each branch that reads ``loading`` tests ``loading is not None`` first, which Numba prunes)
     load_on = loading is not None
@@ -1357,11 +1363,11 @@ def run_steps(
         cut = fail_code != DONE and fail_code != RETRY and 0.5 * dt >= dt_floor
         reject = False
         err = 0.0  # the step's error estimate over the tolerance (adaptive steps)
-        if adaptive and fail_code == DONE and not relaxing:
+        if step_tol is not None and fail_code == DONE and not relaxing:
             if predictor.count[0] >= PRED_NEEDS[1]:
-                err = _step_error(u, sup, hist, wts, predictor.kind[0], rp) / schedule.step_tol
+                err = _step_error(u, sup, hist, wts, predictor.kind[0], rp) / step_tol
             if loading is not None and plate and loading.count[0] >= 2 and not seated:  # its own error
-                e = abs(off_new[pw] - off_old[pw] - pl_pred) / (numerics.scale * schedule.step_tol)
+                e = abs(off_new[pw] - off_old[pw] - pl_pred) / (numerics.scale * step_tol)
                 err = max(err, e)
             if err > 1.0 and state.jumped[0] == 0 and 0.5 * dt >= dt_floor:
                 reject = not (state.err_rej[0] > 0.0

@@ -419,11 +419,12 @@ class _Stopped(Exception):
         ({"walls.floor": "fixed"}, set()),  # a held wall needs no sliding contacts
         ({"compaction.sparse_min_dof": 0}, {"sparse"}),
         ({"loading.mode": "load", "loading.loads_N": [1.0], "loading.hold_s": 1.0}, {"loading"}),
+        ({"compaction.adaptive": True}, {"step_tol"}),
     ],
 )
 def test_the_loop_gets_none_for_what_the_scene_does_without(monkeypatch, over, given):
-    """compact() hands run_steps the sparse factor, the Coulomb walls' marker and the load
-    control record only for a scene that uses them, None otherwise: with None the loop is compiled
+    """compact() hands run_steps the sparse factor, the Coulomb walls' marker, the load control
+    record and the adaptive steps' tolerance only for a scene that uses them, None otherwise: with None the loop is compiled
     without that code (kernels.records; docs/performance.md, Cold compile). A stand-in for
     run_steps records what it was given, so nothing here compiles the loop."""
     import kernels.stepper as S
@@ -434,7 +435,7 @@ def test_the_loop_gets_none_for_what_the_scene_does_without(monkeypatch, over, g
 
     def stand_in(*args):
         bound = params.bind(*args).arguments
-        seen.update({k: bound[k] for k in ("sparse", "loading", "friction")})
+        seen.update({k: bound[k] for k in ("sparse", "loading", "friction", "step_tol")})
         raise _Stopped
 
     monkeypatch.setattr(S, "run_steps", stand_in)
@@ -442,8 +443,9 @@ def test_the_loop_gets_none_for_what_the_scene_does_without(monkeypatch, over, g
     gx, gy = np.meshgrid(np.arange(5) * 2 * r + r, np.arange(5) * 2 * r + r)
     p = Packing(gx.ravel(), gy.ravel(), np.full(25, 0.8), np.full(25, r), 10.0, 10.0)
     with pytest.raises(_Stopped):
-        compact(apply_overrides(make_cfg(), over), p)
+        compact(cfg := apply_overrides(make_cfg(), over), p)
     assert {k for k, v in seen.items() if v is not None} == given
     assert seen["sparse"] is None or isinstance(seen["sparse"], R.Sparse)
     assert seen["loading"] is None or isinstance(seen["loading"], R.Loading)
     assert seen["friction"] is None or seen["friction"][R.LEFT] == 0.5
+    assert seen["step_tol"] is None or seen["step_tol"] == cfg.compaction.step_tolerance
