@@ -27,23 +27,19 @@ from fill_orderings import scene
 from numba import njit, prange
 
 from kernels.assembly import (
-    KEEP_STATE,
+    _bar_law,
     _loads_and_wall_bars,
     assemble,
     stamp_planar,
 )
-from kernels.contact import predicted_angle
-from kernels.laws import bar_force_warm
 from kernels.records import NO_WALL
 
 
 @njit(parallel=True, cache=True)
 def _bar_laws(x0, u, bars, nbars, particles, materials, dt, out):
-    """Each bar's law (kernels.assembly.assemble's loop, unfrozen) on the thread pool: ``out[e]`` =
-    (N, kt, law, nx, ny); the angle state ``bars.w`` is per bar, so the bars are independent."""
-    rc = particles.rc
-    rp = particles.rp
-    pcls = particles.pcls
+    """Each bar's law (kernels.assembly._bar_law, unfrozen, as assemble's loop has it written out)
+    on the thread pool: ``out[e]`` = (N, kt, nx, ny), kt no less than kv; the angle state
+    ``bars.w`` is per bar, so the bars are independent."""
     for e in prange(nbars):
         i = bars.i[e]
         j = bars.j[e]
@@ -53,20 +49,7 @@ def _bar_laws(x0, u, bars, nbars, particles, materials, dt, out):
         nx = dx / d0
         ny = dy / d0
         d = d0 + nx * (u[j, 0] - u[i, 0]) + ny * (u[j, 1] - u[i, 1])
-        bw = bars.w
-        wg = predicted_angle(d, bw[e, 0], bw[e, 1], bw[e, 2])
-        ci = pcls[i]
-        cj = pcls[j]
-        N, kt, typ, w, dw = bar_force_warm(d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks,
-                                           materials.E, materials.eta, dt, materials.kv,
-                                           particles.peak_d[ci, cj], particles.peak_lc[ci, cj], wg)
-        if w != KEEP_STATE:
-            bw[e, 0] = d
-            bw[e, 1] = w
-            bw[e, 2] = dw
-        bars.force[e] = N
-        bars.law[e] = typ
-        bars.length[e] = d
+        N, kt = _bar_law(e, d, d0, i, j, bars, particles, materials, dt, False)
         out[e, 0] = N
         out[e, 1] = kt
         out[e, 2] = nx
@@ -74,7 +57,7 @@ def _bar_laws(x0, u, bars, nbars, particles, materials, dt, out):
 
 
 @njit(cache=True)
-def _scatter(bars, nbars, perm, hb, kv, out, ab, g):
+def _scatter(bars, nbars, perm, hb, out, ab, g):
     """The serial half: each bar's force and 2 x 2 blocks into ``g`` and the band (as assemble)."""
     for e in range(nbars):
         N = out[e, 0]
@@ -87,8 +70,6 @@ def _scatter(bars, nbars, perm, hb, kv, out, ab, g):
         g[pi + 1] -= N * ny
         g[pj] += N * nx
         g[pj + 1] += N * ny
-        if kt < kv:
-            kt = kv
         stamp_planar(ab, hb, pi, pj, kt, nx, ny)
 
 
@@ -121,7 +102,7 @@ def _measure(width: float, repeat: int) -> None:
         _loads_and_wall_bars(pos, u, tri.perm, hb, particles, materials.kv, virtual, True, False,
                              ab, g)  # fmt: skip
         _bar_laws(pos, u, bars, nb, particles, materials, dt, out)
-        _scatter(bars, nb, tri.perm, hb, materials.kv, out, ab, g)
+        _scatter(bars, nb, tri.perm, hb, out, ab, g)
 
     w0 = bars.w.copy()  # the angle solves start from the bars' last state: the same for both
     serial()

@@ -17,9 +17,10 @@ step; a step cut in halves would land on exact binary fractions of a tick.
 
 What a scene may do without is an argument of its own that is None when it does: the sparse
 factor (:class:`Sparse`), load control (:class:`Loading`), the Coulomb walls
-(:func:`wall_friction`) and the adaptive steps' tolerance (kernels.stepper.run_steps). Numba compiles a kernel for the types of its arguments and prunes a branch
-on ``x is None`` of an argument before typing, so a scene's loop is compiled without the code it
-does not run (docs/performance.md, Cold compile).
+(:func:`wall_friction`) and the adaptive steps' tolerance (kernels.stepper.run_steps). Numba
+compiles a kernel for the types of its arguments and prunes a branch on ``x is None`` of an
+argument before typing, so a scene's loop is compiled without the code it does not run
+(docs/performance.md, Cold compile).
 """
 
 from __future__ import annotations

@@ -681,9 +681,9 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         if same and res <= tol and cheap < MAX_CHEAP:
             cheap += 1  # only the correction test is left: the factor at hand will do
             refactor = False
-        elif sparse is not None and numerics.krylov_max > 0:
-            # (_uses_krylov written out: a branch on ``sparse is not None`` is pruned for a small
-            # lattice, whose loop is compiled without the conjugate gradients)
+        elif sparse is not None and _uses_krylov(sparse, numerics):
+            # (``sparse is not None`` first: the branch is pruned for a small lattice, whose loop
+            # is compiled without the conjugate gradients)
             loose = _loose_particle(ab, hb, fixed, dim)
             if loose >= 0:
                 # a particle without bars, or with bars along one line: a mechanism every

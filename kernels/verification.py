@@ -225,12 +225,11 @@ def verify_supports(
     wall only until the step ends.
 
     With ``friction`` (not None: a FRICTION wall in the table, kernels.records.wall_friction),
-    Coulomb's law is verified on each tangential
-    contact of a friction wall: a sticking axis whose holding force ``|T|`` passes ``mu N`` (plus
-    ``ftol``) slides, in the direction of the force that the hold resisted; a sliding axis that
-    moved back against its sliding direction (by more than ``ctol``) sticks. On the last loop
-    (``allow_release`` false) only crossings are acted on. Returns the number of changes (0:
-    accepted).
+    Coulomb's law is verified on each tangential contact of a friction wall: a sticking axis whose
+    holding force ``|T|`` passes ``mu N`` (plus ``ftol``) slides, in the direction of the force that
+    the hold resisted; a sliding axis that moved back against its sliding direction (by more than
+    ``ctol``) sticks. On the last loop (``allow_release`` false) only crossings are acted on.
+    Returns the number of changes (0: accepted).
     """
     sup = contacts.support
     pre = contacts.prescribed

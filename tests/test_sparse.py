@@ -69,9 +69,10 @@ def _factor(tri, ab, hb):
     return _factor_band(work, sparse, ab.copy(), ab.shape[0], hb, 2), (work, sparse)
 
 
-def _solve_band(work, ab, hb, b):
+def _solve_band(records, ab, hb, b):
+    """``K^-1 b`` with the factor held by ``records`` (the Work and Sparse of :func:`_factor`)."""
     x = b.copy()
-    _solve(*work, ab, ab.shape[0], hb, x)
+    _solve(*records, ab, ab.shape[0], hb, x)
     return x
 
 
@@ -98,11 +99,11 @@ def test_the_sparse_factor_solves_lattice_matrices_as_scipy_does(contrast):
     order's last pivot falls below PIVOT_RTOL of its diagonal (a mechanism reported) where the
     band's order does not: the pivot test depends on the order at that contrast."""
     x, y, tri, ab, hb = _lattice_matrix(9, contrast)
-    bad, work = _factor(tri, ab, hb)
+    bad, records = _factor(tri, ab, hb)
     assert bad == -1
     K = band_to_dense(ab, hb)
     b = np.random.default_rng(1).standard_normal(K.shape[0])
-    mine = _solve_band(work, ab, hb, b)
+    mine = _solve_band(records, ab, hb, b)
     ref = sla.spsolve(sp.csc_matrix(K), b)
     norm_k = np.linalg.norm(K, 2)
     for sol in (mine, ref):

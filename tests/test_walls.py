@@ -209,7 +209,8 @@ def test_the_piston_takes_over_a_particle_that_sticks_to_a_side_wall():
     u = np.zeros((1, 2))
     g = np.zeros(2)
     changes = verify_supports(x0, u, np.array([r]), walls, off_new, 1.0, g, np.array([0]), 0.0,
-                              1e-12, 1e-9, False, contacts, 25.0, 1e-12, walls.mu)  # fmt: skip
+                              1e-12, 1e-9, False, contacts, 25.0, 1e-12,
+                              R.wall_friction(walls))  # fmt: skip
     assert changes == 1
     assert contacts.support[0, 1] == 3 and contacts.tangent[0, 1] == R.NO_WALL
     assert contacts.slip[0, 1] == 0.0 and contacts.support[0, 0] == 0  # still on the side wall
