@@ -251,6 +251,10 @@ class Loading(NamedTuple):
     held: np.ndarray  # (1,) int64: 1 when the last call returned at the end of a hold
     capped: np.ndarray  # (1,) int64: 1 while the plate moves at max_speed (the load not carried)
     capped_steps: np.ndarray  # (1,) int64: steps taken so, summed
+    # (1,) int64: the step at which the plate was last put down on the packing (-1: not yet); kept
+    # across calls, so that a step seated in an attempt before the call returned (a triangulation
+    # rebuilt in a rearrangement pass) still records the event when it is accepted
+    seat_step: np.ndarray
 
 
 class State(NamedTuple):
@@ -470,4 +474,5 @@ def new_loading(history: int, wall: int, levels=(), ramp: float = 0.0, hold: flo
         held=np.zeros(1, np.int64),
         capped=np.zeros(1, np.int64),
         capped_steps=np.zeros(1, np.int64),
+        seat_step=np.full(1, -1, np.int64),
     )

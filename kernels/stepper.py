@@ -1082,7 +1082,6 @@ def run_steps(
     pax = walls.axis[pw]
     psg = walls.sign[pw]
     n_levels = loading.levels.shape[0] if loading is not None else 0
-    seat_step = -1  # the step at which the plate was last put down on the packing
     if loading is not None:
         loading.held[0] = 0
     off1 = 0.0
@@ -1152,10 +1151,11 @@ def run_steps(
                 if step > 1:
                     sup[k, pax] = pw
                 loading.count[0] = 0  # the seat is no velocity to extrapolate
-                seat_step = step
+                loading.seat_step[0] = step
             pl_pred = _plate_prediction(loading, dt)
             off_new[pw] = off_old[pw] + pl_pred
-        seated = seat_step == step  # in this attempt or an earlier one of the same step
+        # seated in this attempt or an earlier one of the same step (in this call or the last)
+        seated = loading is not None and loading.seat_step[0] == step
         cap_inc = 0.0  # the plate's largest inward increment of the step
         capped = False
         if loading is not None:
