@@ -66,7 +66,7 @@ def unit_costs(cfg, x, y, rc, rp):
     def asm():
         calls[0] += 1
         assemble(pos, us[calls[0] % 2], bars, nb, tri.perm, tri.hb, particles, materials, dt,
-                 virtual, False, True, True, ab, g)  # fmt: skip
+                 virtual, False, False, True, True, ab, g)  # fmt: skip
 
     asm()
     fixed = np.zeros(2 * n, np.bool_)

@@ -69,7 +69,7 @@ def tangent(width: float):
     ab = np.zeros((2 * n, hb + 1))
     g = np.zeros(2 * n)
     assemble(pos, u, bars, nb, tri.perm, hb, particles, materials, dt,
-             np.full((n, 2), NO_WALL, np.int64), False, True, True, ab, g)  # fmt: skip
+             np.full((n, 2), NO_WALL, np.int64), False, False, True, True, ab, g)  # fmt: skip
     ab[:, hb] += 1e-6 * np.maximum(ab[:, hb], 1e-12) + 1e-9  # no supports: regularise the diagonal
     return ab, hb, n
 

@@ -49,7 +49,7 @@ def _bar_laws(x0, u, bars, nbars, particles, materials, dt, out):
         nx = dx / d0
         ny = dy / d0
         d = d0 + nx * (u[j, 0] - u[i, 0]) + ny * (u[j, 1] - u[i, 1])
-        N, kt = _bar_law(e, d, d0, i, j, bars, particles, materials, dt, False)
+        N, kt = _bar_law(e, d, d0, i, j, bars, particles, materials, dt, False, False)
         out[e, 0] = N
         out[e, 1] = kt
         out[e, 2] = nx
@@ -94,8 +94,8 @@ def _measure(width: float, repeat: int) -> None:
 
     def serial():
         ab[:] = 0.0
-        assemble(pos, u, bars, nb, tri.perm, hb, particles, materials, dt, virtual, False, True,
-                 False, ab, g)  # fmt: skip
+        assemble(pos, u, bars, nb, tri.perm, hb, particles, materials, dt, virtual, False, False,
+                 True, False, ab, g)  # fmt: skip
 
     def two_phase():
         ab[:] = 0.0

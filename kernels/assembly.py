@@ -39,7 +39,8 @@ def no_envelope_table(n: int):
 
 
 @njit(cache=True)
-def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak, lc_peak, w_guess):
+def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak, lc_peak, w_guess,
+                  release):  # fmt: skip
     """The law of ``kernels.laws.bar_force`` with the bar's contact/virtual state held fixed.
 
     A virtual bar keeps only its virtual spring; a contact bar keeps its binder (and, within
@@ -50,6 +51,15 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
     the step, also where ``d`` opens past ``Ric_i + Ric_j`` (a linear spring, tension allowed until
     the bars are retyped after the step): core contacts can only be added within a frozen step, so
     the contact set cannot cycle and Newton ends (docs/robustness.md).
+
+    With ``release`` a binder contact in tension whose tangent has fallen below the virtual
+    stiffness ``kv`` is released to a virtual bar, and ``bars.law`` keeps it one for the rest of
+    the step (section 3.3: "contacts subjected to tensile stress ... modeled as a 'no contact'
+    material"). Such a contact is snapping off: the tensile stress acts on a binder area that
+    shrinks as the bar opens, and ``kt = -(dsigma A + sigma dA/dd)`` turns negative near the
+    binder's edge; held, its tangent is clamped to ``kv`` in the matrix (:func:`assemble`) and
+    Newton crawls at a linear rate. Releases, like core onsets, only go one way within a step, so
+    the contact set still cannot cycle (kernels.stepper.RELEASE_AFTER).
     """
     N = kv * (d0 - d)
     kt = kv
@@ -70,12 +80,14 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
         N += k * (rcs - d)
         kt += k
         out = BAR_CORE
+    if release and out == BAR_BINDER and N < 0.0 and kt < kv:
+        return kv * (d0 - d), kv, BAR_NONE, KEEP_STATE, 0.0
     return N, kt, out, w, dw
 
 
 @njit(cache=True)
-def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k, clear,
-             ab, g):  # fmt: skip
+def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, release, with_k,
+             clear, ab, g):  # fmt: skip
     """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g`` (Eq. 2-7).
 
     ``x0`` and ``u`` are ``(n, 2)``: the positions at the step start and the step's increments
@@ -84,7 +96,8 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
     ``D perm[i] + a`` for its axes ``a``. ``ab`` is the lower band (``ab[r, hb - k] = K[r, r - k]``,
     kernels.solve) and must have ``hb + 1`` columns. ``virtual`` (``(n, D)``, kernels.records.Contacts)
     flags the virtual wall bars. With ``frozen`` the bars keep the contact/virtual state of
-    ``bars.law`` (the laws of the previous iteration). ``particles.pcls``, ``peak_d``, ``peak_lc``: each
+    ``bars.law`` (the laws of the previous iteration), and with ``release`` as well the contacts
+    that snap off in tension are released (:func:`_frozen_force`). ``particles.pcls``, ``peak_d``, ``peak_lc``: each
     particle's radius class and the envelope peaks of the class pairs
     (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without ``with_k``
     only the forces are assembled (``ab`` is left alone: it holds a factor); with it and ``clear``
@@ -131,7 +144,8 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
                                                kv, peak_d[ci, cj], peak_lc[ci, cj], wg)
         else:
             N, kt, typ, w, dw = _frozen_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt,
-                                              kv, bar_law[e], peak_d[ci, cj], peak_lc[ci, cj], wg)
+                                              kv, bar_law[e], peak_d[ci, cj], peak_lc[ci, cj], wg,
+                                              release)  # fmt: skip
         if w != KEEP_STATE:
             bw[e, 0] = d
             bw[e, 1] = w
@@ -205,15 +219,15 @@ def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, clear,
 
 
 @njit(cache=True)
-def assemble_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, with_k,
-                clear, ab, g):  # fmt: skip
+def assemble_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, release,
+                with_k, clear, ab, g):  # fmt: skip
     """:func:`assemble` for positions of any dimension ``D`` (``D x D`` blocks)."""
     _loads_and_wall_bars(x0, u, perm, hb, particles, materials.kv, virtual, with_k, clear, ab, g)
-    _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g)
+    _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, release, with_k, ab, g)
 
 
 @njit(cache=True)
-def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen):
+def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen, release):
     """The law of bar ``e`` at length ``d`` (start length ``d0``): ``(N, kt)``; keeps its state.
 
     :func:`assemble` for other dimensions than 2 (the planar loop has it written out).
@@ -234,6 +248,7 @@ def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen):
         N, kt, typ, w, dw = _frozen_force(
             d, d0, rc[i], rc[j], rp[i], rp[j], materials.ks, materials.E, materials.eta, dt,
             materials.kv, bars.law[e], particles.peak_d[ci, cj], particles.peak_lc[ci, cj], wg,
+            release,
         )  # fmt: skip
     if w != KEEP_STATE:
         bw[e, 0] = d
@@ -246,7 +261,7 @@ def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen):
 
 
 @njit(cache=True)
-def _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, with_k, ab, g):
+def _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, release, with_k, ab, g):
     """:func:`_bars_2d` for any dimension: D x D blocks ``kt n n^T`` (the same numbers for D = 2)."""
     dim = x0.shape[1]
     nv = np.empty(dim)
@@ -262,7 +277,7 @@ def _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, wit
         for a in range(dim):
             nv[a] = nv[a] / d0
             d += nv[a] * (u[j, a] - u[i, a])
-        N, kt = _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen)
+        N, kt = _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen, release)
         pi = dim * perm[i]
         pj = dim * perm[j]
         for a in range(dim):
@@ -297,7 +312,7 @@ def constrain(ab, hb, g, fixed):
 
 
 def assemble_lattice(pos, u, edge_i, edge_j, perm, hb, particles, materials, dt, bar_w=None,
-                     virtual=None, frozen=False):  # fmt: skip
+                     virtual=None, frozen=False, release=False):  # fmt: skip
     """Python wrapper of :func:`assemble` over every given edge (tests, benchmarks).
 
     Returns ``(ab, g, bars)``: the lower band of the tangent, the nodal force sum and the
@@ -319,7 +334,7 @@ def assemble_lattice(pos, u, edge_i, edge_j, perm, hb, particles, materials, dt,
     g = np.zeros(dim * n)
     kernel = assemble if dim == 2 else assemble_nd
     kernel(pos, u, bars, ne, np.asarray(perm, np.int64), int(hb), particles, materials, float(dt),
-           virtual, frozen, True, True, ab, g)  # fmt: skip
+           virtual, frozen, release, True, True, ab, g)  # fmt: skip
     return ab, g, bars
 
 

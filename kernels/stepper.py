@@ -107,6 +107,13 @@ FAC_MAX = 2.0
 
 # Newton iterations with free bar typing before the types are frozen for the step
 FREEZE_AFTER = 4
+# Newton iterations after which a frozen contact that snaps off in tension (its tangent below the
+# virtual stiffness) is released to a virtual bar for the rest of the step (section 3.3; the bar
+# law: kernels.assembly._frozen_force). Held, its negative tangent is clamped to kv in the matrix,
+# and Newton crawls at a linear rate (0.89 an iteration measured on the fixed-wall PC0.25 packing
+# that stopped at 11 %, docs/robustness.md). A frozen step converges in one or two more iterations
+# where no contact snaps off, so the release waits FREEZE_AFTER more.
+RELEASE_AFTER = 2 * FREEZE_AFTER
 # backtracking: a correction that multiplies the out-of-balance force by more than BACKTRACK_GROWTH
 # is halved, down to MIN_STEP_SHARE of it, before the iterate is accepted as is
 BACKTRACK_GROWTH = 2.0
@@ -581,6 +588,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         # slope jumps, and Newton can cycle across the kink. After FREEZE_AFTER iterations the
         # types are frozen for the rest of the step; they are reassigned after the step (2.2.3).
         frozen = it >= FREEZE_AFTER
+        release = it >= RELEASE_AFTER
         # a sparse lattice's band is only read on the factor's pattern: zero that alone (the rest
         # stays the zeros it was allocated with), not the whole band (n hb: n^1.5)
         clear = sparse is None
@@ -590,7 +598,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         # the planar assembly (run_steps: planar lattices; kernels.assembly.assemble_nd is the
         # D x D one, compiled only where a lattice of another dimension calls it)
         assemble(x0, u, bars, nb, perm, hb, particles, materials, dt_s, contacts.virtual, frozen,
-                 True, clear, ab, g)
+                 release, True, clear, ab, g)  # fmt: skip
         state.assemblies[0] += 1
         if friction is not None:
             friction_loads(g, perm, walls, contacts)

@@ -333,6 +333,7 @@ from scipy.spatial import QhullError as _QhullError  # noqa: E402
 from kernels import laws as _laws  # noqa: E402
 
 NAIVE_FREEZE_AFTER = 4  # Newton iterations with free bar typing (docs/model.md, Kinks)
+NAIVE_RELEASE_AFTER = 8  # ... and before a frozen contact snapping off in tension is released
 NAIVE_BACKTRACK_GROWTH = 2.0  # a correction that more than doubles |g_free| is halved ...
 NAIVE_MIN_STEP_SHARE = 1.0 / 16.0  # ... down to 1/16 of it
 NAIVE_TRUST_MOVE = 0.25  # a correction moves no particle more than this x its radius (scaled)
@@ -413,13 +414,14 @@ def naive_delaunay_edges(x, y):
     return edges, margin
 
 
-def naive_frozen_bar_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ):
+def naive_frozen_bar_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, release=False):
     """The bar law with the contact / virtual state ``typ`` of the last iteration held fixed.
 
     Written from the rule of docs/model.md (Kinks): a virtual bar keeps only its virtual spring,
     unless its cores come to overlap (then it becomes a core bar); a contact bar keeps its binder
     law (and within Ric_i + Ric_j, or when it was a core bar, its core spring) without the tension
-    cut-off. Returns (N, kt, type).
+    cut-off; with ``release``, a binder contact in tension whose tangent is below kv is a virtual
+    bar. Returns (N, kt, type).
     """
     n = kv * (d0 - d)
     kt = kv
@@ -439,10 +441,13 @@ def naive_frozen_bar_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, ty
         n += k * (rcs - d)
         kt += k
         out = 2
+    if release and out == 1 and n < 0.0 and kt < kv:
+        return kv * (d0 - d), kv, 0
     return n, kt, out
 
 
-def naive_assemble(x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, frozen_types=None):
+def naive_assemble(x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, frozen_types=None,
+                   release=False):  # fmt: skip
     """Dense out-of-balance force g (2n) and tangent K = -dg/du (2n x 2n) of the lattice.
 
     Each bar keeps its start direction n; its length is d = d0 + n . (u_j - u_i) (the incremental
@@ -472,7 +477,7 @@ def naive_assemble(x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, fro
             N, kt, typ = _laws.bar_force(d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv)
         else:
             N, kt, typ = naive_frozen_bar_force(
-                d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv, frozen_types[e]
+                d, d0, rc[i], rc[j], rp[i], rp[j], ks, E, eta, dt, kv, frozen_types[e], release
             )
         forces.append(N)
         types.append(int(typ))
@@ -507,7 +512,8 @@ def naive_newton(x0, y0, u, fixed, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y
         frozen = it >= NAIVE_FREEZE_AFTER
         info["frozen"] |= frozen
         g, K, N, types, d = naive_assemble(
-            x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, types if frozen else None
+            x0, y0, u, bars, rc, rp, mat, kv, fext_y, wall_x, wall_y, types if frozen else None,
+            it >= NAIVE_RELEASE_AFTER,
         )
         ffloor = NAIVE_ROUNDOFF * _EPS * lscale * float(np.linalg.norm(np.diag(K)[free]))
         fref = float(np.linalg.norm(g[fixed]) + np.linalg.norm(fext_y))

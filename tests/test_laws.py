@@ -181,3 +181,51 @@ def test_stiffness_ratio_1e9():
     assert t == laws.BAR_CORE and np.isfinite(n) and np.isfinite(kt)
     n, kt, t = force(RS + 1.0, RS + 0.9, kv=kv)
     assert (n, kt, t) == (pytest.approx(-0.1 * kv), kv, laws.BAR_NONE)
+
+
+def frozen(d, d_start, typ, release, eta=ETA):
+    """The kernel's frozen law (kernels.assembly._frozen_force) of one bar: (N, kt, type)."""
+    from kernels.assembly import _frozen_force
+
+    n, kt, t, _, _ = _frozen_force(d, d_start, RC_I, RC_J, RP_I, RP_J, KS, E, eta, DT, KV, typ,
+                                   -1.0, 0.0, -1.0, release)  # fmt: skip
+    return n, kt, t
+
+
+def test_a_frozen_contact_snapping_off_in_tension_is_released():
+    """Section 3.3 ("contacts subjected to tensile stress ... 'no contact'") within a frozen step.
+
+    Opening fast at the edge of its binder, a frozen contact is tensile and its consistent tangent
+    -(dsigma A + sigma dA/dd) is negative (the area shrinks as the square root of the overlap):
+    held, the matrix clamps it to kv. With ``release`` the bar is a virtual one instead.
+    """
+    d, d_start = RS - 1e-5, RS - 1e-2  # opening by 1e-2 mm in the step, 1e-5 mm of overlap left
+    n, kt, t = frozen(d, d_start, laws.BAR_BINDER, release=False)
+    assert t == laws.BAR_BINDER and n < 0.0 and kt < 0.0
+    # the kernel's tangent is the law's derivative there (central difference, step 1e-9 of the
+    # 1e-5 overlap: its truncation error is ~1e-8 of kt)
+    h = 1e-9
+    fd = -(frozen(d + h, d_start, laws.BAR_BINDER, False)[0]
+           - frozen(d - h, d_start, laws.BAR_BINDER, False)[0]) / (2 * h)  # fmt: skip
+    assert kt == pytest.approx(fd, rel=1e-5)
+    assert frozen(d, d_start, laws.BAR_BINDER, release=True) == (pytest.approx(KV * (d_start - d)),
+                                                                 KV, laws.BAR_NONE)  # fmt: skip
+    # not released: a tensile contact whose tangent is still stiff (mid-overlap, where the
+    # dashpot's eta / dt dominates), a compressed one, and a core bar (in tension here: its
+    # cores hold it until the bars are retyped after the step)
+    for d, d_start, typ, sign in ((0.5 * (RC + RS), 0.5 * (RC + RS) - 1e-3, laws.BAR_BINDER, -1),
+                                  (RS - 1e-5, RS, laws.BAR_BINDER, 1),
+                                  (RC - 1e-3, RC - 2e-3, laws.BAR_CORE, -1)):  # fmt: skip
+        held = frozen(d, d_start, typ, release=False)
+        assert frozen(d, d_start, typ, release=True) == held
+        assert held[2] == typ and np.sign(held[0]) == sign
+    # the twin's frozen law (tests/naive.py) makes the same choice over a sweep of openings
+    for d in np.linspace(RC + 0.01, RS + 0.01, 41):
+        for d_start in (d - 1e-2, d - 1e-4, d, d + 1e-3):
+            for release in (False, True):
+                k = frozen(d, d_start, laws.BAR_BINDER, release)
+                t = nv.naive_frozen_bar_force(d, d_start, RC_I, RC_J, RP_I, RP_J, KS, E, ETA, DT, KV,
+                                              1, release)  # fmt: skip
+                assert k[2] == t[2]
+                # the same law written twice: equal to round-off of the force's own terms
+                assert k[0] == pytest.approx(t[0], rel=1e-9, abs=1e-12)
