@@ -607,6 +607,22 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
             f"{c.tolerance:g})"
         )
         hint = "raise compaction.max_newton_iterations or lower compaction.min_substep_ratio"
+        period = int(failure.cycle[0])
+        if period > 0:
+            # the last iterates repeat (kernels.stepper.CYCLE_MEMORY): more of them do not help
+            text += (
+                f"; its last iterates repeat with period {period}: a kink of a contact or wall "
+                f"law that every iteration crosses again, which more iterations do not cure"
+            )
+            coulomb = [f"walls.{k}" for k in ("side", "floor", "piston")
+                       if getattr(cfg.walls, k) == "friction" and getattr(cfg.walls, f"{k}_friction") > 0]  # fmt: skip
+            if coulomb:
+                hint = (
+                    f"Coulomb walls ({', '.join(coulomb)} = \"friction\") do not run through this "
+                    f"yet (docs/validation.md); \"fixed\" is their limit of a large mu"
+                )
+            else:
+                hint = "the state is in the failure snapshot (runs.parquet, failure_snapshot)"
     elif code == S.TOO_FAR:
         i = int(failure.particle[0])
         nb = int(failure.nbars[0])

@@ -311,6 +311,7 @@ class Failure(NamedTuple):
     axis: np.ndarray  # the axis without stiffness (SINGULAR)
     residual: np.ndarray  # relative out-of-balance force (NO_CONVERGENCE)
     correction: np.ndarray  # relative correction (NO_CONVERGENCE)
+    cycle: np.ndarray  # the period of a cycle of Newton's last iterates (NO_CONVERGENCE; 0: none)
     u: np.ndarray  # (n, D) the failed step's last increments [mm] (NaN before one is tried)
     nbars: np.ndarray  # the bars of the failed step (Bars holds them)
 
@@ -440,6 +441,7 @@ def new_failure(n: int, dim: int) -> Failure:
         axis=np.full(1, -1, np.int64),
         residual=np.full(1, np.nan),
         correction=np.full(1, np.nan),
+        cycle=np.zeros(1, np.int64),
         u=np.full((n, dim), np.nan),
         nbars=np.zeros(1, np.int64),
     )

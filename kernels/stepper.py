@@ -107,6 +107,12 @@ FAC_MAX = 2.0
 
 # Newton iterations with free bar typing before the types are frozen for the step
 FREEZE_AFTER = 4
+# A Newton solve that did not converge is searched for a cycle: its residuals of the last
+# CYCLE_MEMORY corrections repeating with some period p (two periods agreeing to CYCLE_RTOL). A cycle
+# is a kink of a contact or wall law that the iterates keep crossing, which more iterations do not
+# cure (the stop's advice says so, ensemble.compaction; docs/robustness.md).
+CYCLE_MEMORY = 16
+CYCLE_RTOL = 1e-6
 # Newton iterations after which a frozen contact that snaps off in tension (its tangent below the
 # virtual stiffness) is released to a virtual bar for the rest of the step (section 3.3; the bar
 # law: kernels.assembly._frozen_force). Held, its negative tangent is clamped to kv in the matrix,
@@ -573,6 +579,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     dv = 0.0  # the plate's last correction
     e_pl = 0.0  # its out-of-balance force F - R
     cheap = 0
+    rhist = np.empty(CYCLE_MEMORY)  # the residuals of the last corrections (_cycle_period)
     dnorm = np.inf
     unorm = 0.0
     res = np.inf
@@ -663,7 +670,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         rfree = np.sqrt(rfree)
         res = rfree / fref if fref > 0.0 else (0.0 if rfree == 0.0 else np.inf)
         if it > 0 and res <= tol and dnorm <= max(tol * unorm, dfloor):
-            return CONVERGED, it, res, fref, 0.0
+            return CONVERGED, it, res, fref, 0.0, 0
         if it >= max_it:
             break
         if it > 0 and rfree > BACKTRACK_GROWTH * rabs_prev and lam > MIN_STEP_SHARE:
@@ -682,6 +689,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             dnorm *= 0.5
             continue
         rabs_prev = rfree
+        rhist[it % CYCLE_MEMORY] = res
         lam = 1.0
         it += 1
         solved = False  # du computed (by conjugate gradients on the factor at hand)
@@ -697,7 +705,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                 # a particle without bars, or with bars along one line: a mechanism every
                 # factorisation fails on, and the conjugate gradients might not (section 2.2.3:
                 # retriangulate)
-                return NEWTON_SINGULAR, loose, res, fref, 0.0
+                return NEWTON_SINGULAR, loose, res, fref, 0.0, 0
             if work.has_factor[0] and nslip == 0 and not plate:
                 constrain(ab, hb, g, fixed)  # KRYLOV_ETA: conjugate gradients on the factor at hand
                 atol = max(KRYLOV_ETA * rfree, KRYLOV_SHARE * tol * fref)
@@ -727,7 +735,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
             state.factorisations[0] += 1
             if bad >= 0:
                 work.has_factor[0] = False
-                return NEWTON_SINGULAR, bad, res, fref, 0.0
+                return NEWTON_SINGULAR, bad, res, fref, 0.0, 0
             work.has_factor[0] = True
             same = True
             for r in range(ndof):
@@ -798,8 +806,29 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
         unorm = np.sqrt(un)
         if not np.isfinite(dnorm):
             work.has_factor[0] = False
-            return NEWTON_FAILED, it + 1, np.inf, fref, np.inf
-    return NEWTON_FAILED, max_it, res, fref, dnorm / max(unorm, dfloor)
+            return NEWTON_FAILED, it + 1, np.inf, fref, np.inf, 0
+    # (the cycle is in the residuals the corrections were computed from: the last iterate's may be
+    # one a backtracking halving would have taken back)
+    return NEWTON_FAILED, max_it, res, fref, dnorm / max(unorm, dfloor), _cycle_period(rhist, max_it)
+
+
+@njit(cache=True)
+def _cycle_period(rhist, count):
+    """The smallest period ``p`` with which the last ``2 p`` of ``count`` residuals, stored in the ring
+    ``rhist`` (entry ``k % CYCLE_MEMORY`` for the k-th), repeat to CYCLE_RTOL; 0 if none does."""
+    m = rhist.shape[0]
+    have = count if count < m else m
+    for p in range(1, have // 2 + 1):
+        same = True
+        for k in range(p):
+            a = rhist[(count - 1 - k) % m]
+            b = rhist[(count - 1 - k - p) % m]
+            if not abs(a - b) <= CYCLE_RTOL * max(abs(a), abs(b)):
+                same = False
+                break
+        if same:
+            return p
+    return 0
 
 
 @njit(cache=True)
@@ -1246,7 +1275,7 @@ def run_steps(
                     fref = fref1
                 else:
                     # a re-solve after a support change starts from the last solution
-                    status, its, res, fref, drel = _newton(
+                    status, its, res, fref, drel, period = _newton(
                         x0, u, bars, nb, lattice, particles, mat, numerics, dt_s, walls,
                         contacts, work, sparse, state, friction, loading, plate and not capped, force,
                         off_new,
@@ -1257,6 +1286,7 @@ def run_steps(
                     if status == NEWTON_FAILED:
                         failure.residual[0] = res
                         failure.correction[0] = drel
+                        failure.cycle[0] = period
                         fail_code = NO_CONVERGENCE
                         break
                     if not have_first:

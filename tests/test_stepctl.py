@@ -310,3 +310,49 @@ def test_the_gravity_ramp_loads_the_floor_in_proportion_to_time():
     np.testing.assert_allclose(s.base_reaction_N - s.top_reaction_N, share * weight, rtol=1e-4)
     assert (abs(s.top_reaction_N) < 0.05 * weight).all()
     assert s.time_s.iloc[-1] > 0.1  # past the ramp's end
+
+
+def test_a_newton_cycle_is_found_and_its_advice_is_not_more_iterations():
+    """kernels.stepper._cycle_period on residual histories, and the stop it changes.
+
+    A solve whose residuals repeat with a period (a kink of a contact or wall law crossed again at
+    every iteration, as the Coulomb walls on pervious-pc025 did: docs/validation.md) must not be
+    told to raise compaction.max_newton_iterations; one that crawls towards convergence may be.
+    """
+    from ensemble.compaction import _failure_message
+    from ensemble.config import apply_overrides, load_config
+    from kernels import records as R
+    from kernels import stepper as S
+
+    def period(values):
+        ring = np.empty(S.CYCLE_MEMORY)
+        for k, v in enumerate(values):
+            ring[k % S.CYCLE_MEMORY] = v
+        return S._cycle_period(ring, len(values))
+
+    # the period-2 cycle measured (docs/robustness.md), its values agreeing to ~3e-7 between passes
+    noise = np.random.default_rng(0).uniform(-3e-7, 3e-7, 48)
+    cycle = [v * (1 + e) for v, e in zip([0.0356182221, 0.0509638718] * 24, noise, strict=True)]
+    assert period([1.0, 0.5] + cycle) == 2
+    seven = [1.54, 0.382, 0.0957, 0.0245, 0.0089, 26.6, 6.32]  # a period-7 one
+    assert period([3.0] + seven * 7) == 7
+    assert period([2e-4] * 30) == 1  # stalled
+    assert period([0.89**k for k in range(50)]) == 0  # crawling: converges, slowly
+    assert period([0.1, 0.2, 0.1]) == 0  # one period is not a cycle
+
+    cfg = load_config(SMOKE)
+    failure = R.new_failure(2, 2)
+    failure.step[0], failure.t[0] = 7, 7.0
+    failure.residual[0], failure.correction[0] = 0.1, 0.03
+    state = R.new_state(2)
+
+    def message(cfg, cycle):
+        failure.cycle[0] = cycle
+        return _failure_message(S.NO_CONVERGENCE, failure, cfg, None, None, lambda k, t: f"step {k}",
+                                None, state)  # fmt: skip
+
+    assert "raise compaction.max_newton_iterations" in message(cfg, 0)
+    text = message(cfg, 2)
+    assert "repeat with period 2" in text and "max_newton_iterations" not in text
+    coulomb = apply_overrides(cfg, {"walls.side": "friction", "walls.side_friction": 0.5})
+    assert 'walls.side = "friction"' in message(coulomb, 2)
