@@ -97,8 +97,8 @@ def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, fr
     kernels.solve) and must have ``hb + 1`` columns. ``virtual`` (``(n, D)``, kernels.records.Contacts)
     flags the virtual wall bars. With ``frozen`` the bars keep the contact/virtual state of
     ``bars.law`` (the laws of the previous iteration), and with ``release`` as well the contacts
-    that snap off in tension are released (:func:`_frozen_force`). ``particles.pcls``, ``peak_d``, ``peak_lc``: each
-    particle's radius class and the envelope peaks of the class pairs
+    that snap off in tension are released (:func:`_frozen_force`). ``particles.pcls``, ``peak_d``,
+    ``peak_lc``: each particle's radius class and the envelope peaks of the class pairs
     (``kernels.contact.envelope_table``), so the bar laws skip the envelope search. Without ``with_k``
     only the forces are assembled (``ab`` is left alone: it holds a factor); with it and ``clear``
     the band is zeroed first (without ``clear`` the caller zeroed the entries the lattice can fill:

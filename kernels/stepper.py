@@ -448,7 +448,8 @@ def _same_2d(state, saved):
 def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls, contacts, work,
             sparse, state, friction, loading, plate, force, off_new):  # fmt: skip
     """Newton-Raphson on the step's increments ``u`` (n, D); returns (status, iterations or row,
-    residual, fref, relative correction).
+    residual, fref, relative correction, period): the period of a cycle of the last iterates of a
+    solve that did not converge (:func:`_cycle_period`; 0 otherwise).
 
     status: CONVERGED, NEWTON_SINGULAR (the failing row of the band order in the second value) or
     NEWTON_FAILED. Convergence (section 2.2.2): the relative out-of-balance force
