@@ -77,6 +77,10 @@ class CompactionResult:
     summary: dict
 
 
+# the config surface (``walls.<surface>``) of each wall of the box: left, right, floor, piston
+WALL_SURFACES = ("side", "side", "floor", "piston")
+
+
 def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...]]:
     """The law and Coulomb coefficient of each wall of the box (left, right, floor, piston).
 
@@ -84,7 +88,7 @@ def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...]]:
     """
     w = cfg.walls
     laws, mus = [], []
-    for surface in ("side", "side", "floor", "piston"):
+    for surface in WALL_SURFACES:
         law = R.WALL_LAWS[getattr(w, surface)]
         mu = float(getattr(w, f"{surface}_friction"))
         if law == R.FRICTION and mu == 0.0:
@@ -614,8 +618,9 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
                 f"; its last iterates repeat with period {period}: a kink of a contact or wall "
                 f"law that every iteration crosses again, which more iterations do not cure"
             )
-            coulomb = [f"walls.{k}" for k in ("side", "floor", "piston")
-                       if getattr(cfg.walls, k) == "friction" and getattr(cfg.walls, f"{k}_friction") > 0]  # fmt: skip
+            laws, _ = wall_laws(cfg)  # friction with mu = 0 is a smooth wall there
+            coulomb = list(dict.fromkeys(f"walls.{surface}" for surface, law
+                                         in zip(WALL_SURFACES, laws, strict=True) if law == R.FRICTION))  # fmt: skip
             if coulomb:
                 hint = (
                     f"Coulomb walls ({', '.join(coulomb)} = \"friction\") do not run through this "
