@@ -1349,6 +1349,7 @@ def run_steps(
         state.newton[0] += it_step
         relaxing = state.relaxing[0] != 0
         worst = 0.0  # the largest (motion / (MAX_MOVE Rp))^2, of the last iterate if not converged
+        iworst = 0  # its particle
         if fail_code == DONE or fail_code == NO_CONVERGENCE:
             for i in range(n):
                 s = 0.0
@@ -1357,19 +1358,31 @@ def run_steps(
                 q = s / (MAX_MOVE * rp[i]) ** 2
                 if q > worst:
                     worst = q
-                    if q > 1.0:
-                        failure.particle[0] = i
-            if worst > 1.0 and fail_code == DONE:
-                fail_code = TOO_FAR
-        if fail_code == TOO_FAR and relaxing and state.tightened[0] < MAX_TIGHTEN:
-            # a pass moved a particle too far: tighten its tether and solve the pass again
+                    iworst = i
+            if worst > 1.0:
+                failure.particle[0] = iworst
+                if fail_code == DONE:
+                    fail_code = TOO_FAR
+        # A Newton solve that does not converge at the floor of the sub-steps, where halving is
+        # over, is heading for a jump too, if a smaller one: a loaded particle that lost a contact
+        # and that the others fling across their stiff (eta / dt) dashpots, every iterate far
+        # from balance (docs/robustness.md, item 14). The last resort before the stop is the
+        # rearrangement passes, as for a jump, with tethers on the particles that moved more than
+        # half as far as the farthest in the last iterate (at most RELAX_MOVE of a radius).
+        stalled = fail_code == NO_CONVERGENCE and np.isfinite(worst) and 0.5 * dt < dt_floor
+        share = min(RELAX_MOVE, 0.5 * MAX_MOVE * np.sqrt(worst)) if stalled else RELAX_MOVE
+        if (fail_code == TOO_FAR or stalled) and relaxing and state.tightened[0] < MAX_TIGHTEN:
+            # a pass moved a particle too far (or did not converge): tighten the tethers and solve
+            # the pass again
             _particle_loads(particles.fext, bars, nb, fsum)
-            _tighten(u, rp, fsum, mat.kv, state.tether, MAX_MOVE, TIGHTEN)
+            _tighten(u, rp, fsum, mat.kv, state.tether, share if stalled else MAX_MOVE, TIGHTEN)
             state.tightened[0] += 1
             fail_code = RETRY
-        elif (fail_code == TOO_FAR or (fail_code == NO_CONVERGENCE and worst > 1.0
-                                       and np.isfinite(worst))) and not relaxing:
+        elif (fail_code == TOO_FAR or stalled or (fail_code == NO_CONVERGENCE and worst > 1.0
+                                                  and np.isfinite(worst))) and not relaxing:
             # a jump, or a Newton solve that did not converge because it was heading for one
+            if stalled:
+                failure.particle[0] = iworst
             ratio = np.sqrt(worst)
             go = False
             winc = 0.0  # the walls' largest increment in the step
@@ -1393,7 +1406,7 @@ def run_steps(
                 if dt > state.relax_dt[0]:
                     state.relax_dt[0] = dt
                 _particle_loads(particles.fext, bars, nb, fsum)
-                _tighten(u, rp, fsum, mat.kv, state.tether, RELAX_MOVE, 1.0)
+                _tighten(u, rp, fsum, mat.kv, state.tether, share, 1.0)
                 state.relaxing[0] = 1
                 state.tightened[0] = 0
                 fail_code = RETRY

@@ -359,3 +359,30 @@ def test_a_newton_cycle_is_found_and_its_advice_is_not_more_iterations():
     # friction with mu = 0 runs as a smooth wall (ensemble.compaction.wall_laws): no Coulomb advice
     smooth = apply_overrides(cfg, {"walls.side": "friction", "walls.side_friction": 0.0})
     assert "Coulomb" not in message(smooth, 2)
+
+
+@pytest.mark.slow
+def test_a_stalled_solve_at_the_sub_step_floor_is_rearranged():
+    """docs/robustness.md, item 14: PC0.30 realization 6 with every wall fixed, at the settings of
+    benchmarks/pervious_walls.py, stopped at 11.8 % with a Newton solve far from balance at the
+    floor of the sub-steps (no particle past half its radius, so no rearrangement pass was tried).
+    Such a solve now goes into the passes as their last resort: the realization runs its full 16 mm
+    clean, every recorded step within the solver tolerance (about 2 min)."""
+    from ensemble.config import apply_overrides, load_config
+    from ensemble.realization import simulate_realization
+    from ensemble.runner import realization_seed
+
+    cfg = load_config(SMOKE.parent / "pervious-pc030.toml")
+    cfg = apply_overrides(cfg, {
+        "compaction.dt_s": 0.05, "compaction.adaptive": True, "compaction.dt_max_s": 1.0,
+        "compaction.max_verification_loops": 60,
+        "walls.side": "fixed", "walls.floor": "fixed", "walls.piston": "fixed",
+    })  # fmt: skip
+    res = simulate_realization(cfg, realization_seed(cfg.ensemble.seed, "", 6), "", 6)
+    assert res.run["status"] == "ok", res.run["error"]
+    assert res.run["rearrangements"] > 0  # the passes were what got it through
+    # the end of the stroke (0.16 of the 100 mm fill, to the round-off of the piston's position)
+    assert res.steps.compaction_degree.iloc[-1] == pytest.approx(0.16, rel=1e-9)
+    tol = cfg.compaction.tolerance
+    assert (res.steps.residual <= tol).all()
+    assert np.isfinite(res.steps.select_dtypes("number").to_numpy()).all()
