@@ -610,6 +610,10 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
             f"relative correction {du:.3g} ({'>' if du > c.tolerance else '<='} tolerance "
             f"{c.tolerance:g})"
         )
+        if int(state.passes[0]) > 0 or int(state.relaxing[0]) != 0:
+            # a solve that stalled at the floor went into rearrangement passes (docs/robustness.md,
+            # item 14): they did not get it through either
+            text += "; the rearrangement passes with the piston held did not get it through either"
         hint = "raise compaction.max_newton_iterations or lower compaction.min_substep_ratio"
         period = int(failure.cycle[0])
         if period > 0:

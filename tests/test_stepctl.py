@@ -352,6 +352,10 @@ def test_a_newton_cycle_is_found_and_its_advice_is_not_more_iterations():
                                 None, state)  # fmt: skip
 
     assert "raise compaction.max_newton_iterations" in message(cfg, 0)
+    assert "rearrangement passes" not in message(cfg, 0)
+    state.relaxing[0] = 1  # the solve stalled in a pass (docs/robustness.md, item 14)
+    assert "rearrangement passes with the piston held did not get it through" in message(cfg, 0)
+    state.relaxing[0] = 0
     text = message(cfg, 2)
     assert "repeat with period 2" in text and "max_newton_iterations" not in text
     coulomb = apply_overrides(cfg, {"walls.side": "friction", "walls.side_friction": 0.5})
