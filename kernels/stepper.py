@@ -1359,10 +1359,8 @@ def run_steps(
                 if q > worst:
                     worst = q
                     iworst = i
-            if worst > 1.0:
-                failure.particle[0] = iworst
-                if fail_code == DONE:
-                    fail_code = TOO_FAR
+            if worst > 1.0 and fail_code == DONE:
+                fail_code = TOO_FAR
         # A Newton solve that does not converge at the floor of the sub-steps, where halving is
         # over, is heading for a jump too, if a smaller one: a loaded particle that lost a contact
         # and that the others fling across their stiff (eta / dt) dashpots, every iterate far
@@ -1370,19 +1368,19 @@ def run_steps(
         # rearrangement passes, as for a jump, with tethers on the particles that moved more than
         # half as far as the farthest in the last iterate (at most RELAX_MOVE of a radius).
         stalled = fail_code == NO_CONVERGENCE and np.isfinite(worst) and 0.5 * dt < dt_floor
-        share = min(RELAX_MOVE, 0.5 * MAX_MOVE * np.sqrt(worst)) if stalled else RELAX_MOVE
+        if worst > 1.0 or stalled:
+            failure.particle[0] = iworst
+        tie = min(RELAX_MOVE, 0.5 * MAX_MOVE * np.sqrt(worst))  # a stalled solve's tether share
         if (fail_code == TOO_FAR or stalled) and relaxing and state.tightened[0] < MAX_TIGHTEN:
             # a pass moved a particle too far (or did not converge): tighten the tethers and solve
             # the pass again
             _particle_loads(particles.fext, bars, nb, fsum)
-            _tighten(u, rp, fsum, mat.kv, state.tether, share if stalled else MAX_MOVE, TIGHTEN)
+            _tighten(u, rp, fsum, mat.kv, state.tether, tie if stalled else MAX_MOVE, TIGHTEN)
             state.tightened[0] += 1
             fail_code = RETRY
         elif (fail_code == TOO_FAR or stalled or (fail_code == NO_CONVERGENCE and worst > 1.0
                                                   and np.isfinite(worst))) and not relaxing:
             # a jump, or a Newton solve that did not converge because it was heading for one
-            if stalled:
-                failure.particle[0] = iworst
             ratio = np.sqrt(worst)
             go = False
             winc = 0.0  # the walls' largest increment in the step
@@ -1406,7 +1404,7 @@ def run_steps(
                 if dt > state.relax_dt[0]:
                     state.relax_dt[0] = dt
                 _particle_loads(particles.fext, bars, nb, fsum)
-                _tighten(u, rp, fsum, mat.kv, state.tether, share, 1.0)
+                _tighten(u, rp, fsum, mat.kv, state.tether, tie if stalled else RELAX_MOVE, 1.0)
                 state.relaxing[0] = 1
                 state.tightened[0] = 0
                 fail_code = RETRY
