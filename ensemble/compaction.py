@@ -81,10 +81,12 @@ class CompactionResult:
 WALL_SURFACES = ("side", "side", "floor", "piston")
 
 
-def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...]]:
-    """The law and Coulomb coefficient of each wall of the box (left, right, floor, piston).
+def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
+    """The law, Coulomb coefficient and slide drag [N s/mm] of each wall of the box (left, right,
+    floor, piston).
 
-    Coulomb friction with mu = 0 is the smooth wall, and runs as one: the same tables, bit for bit.
+    Coulomb friction with mu = 0 is the smooth wall, and runs as one: the same tables, bit for bit
+    (its slide drag too: a wall that holds nothing along its plane has no slide).
     """
     w = cfg.walls
     laws, mus = [], []
@@ -95,7 +97,8 @@ def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...]]:
             law = R.SMOOTH
         laws.append(law)
         mus.append(mu if law == R.FRICTION else 0.0)
-    return tuple(laws), tuple(mus)
+    drags = tuple(float(w.slide_drag_N_s_per_mm) if law == R.FRICTION else 0.0 for law in laws)
+    return tuple(laws), tuple(mus), drags
 
 
 def step_schedule(cfg: Config) -> tuple[int, float, float]:
@@ -622,13 +625,16 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
                 f"; its last iterates repeat with period {period}: a kink of a contact or wall "
                 f"law that every iteration crosses again, which more iterations do not cure"
             )
-            laws, _ = wall_laws(cfg)  # friction with mu = 0 is a smooth wall there
+            laws, _, _ = wall_laws(cfg)  # friction with mu = 0 is a smooth wall there
             coulomb = list(dict.fromkeys(f"walls.{surface}" for surface, law
                                          in zip(WALL_SURFACES, laws, strict=True) if law == R.FRICTION))  # fmt: skip
-            if coulomb:
+            if coulomb and cfg.walls.slide_drag_N_s_per_mm == 0.0:
+                # docs/validation.md: without the slide drag no section-6 realization ran
                 hint = (
-                    f"Coulomb walls ({', '.join(coulomb)} = \"friction\") do not run through this "
-                    f"yet (docs/validation.md); \"fixed\" is their limit of a large mu"
+                    f"Coulomb walls ({', '.join(coulomb)} = \"friction\") without a slide drag do "
+                    f"not run through this (docs/validation.md): set walls.slide_drag_N_s_per_mm "
+                    f"(0.05 ran the section-6 scenes; docs/model.md, Wall laws), or use \"fixed\", "
+                    f"their limit of a large mu"
                 )
             else:
                 hint = "the state is in the failure snapshot (runs.parquet, failure_snapshot)"

@@ -162,7 +162,9 @@ class WallsConfig:
     """What the container's surfaces do along their planes (docs/model.md, Wall laws).
 
     ``smooth``: a roller (the normal only; today's default); ``fixed``: a touching node is held in
-    every direction while it touches; ``friction``: Coulomb with the coefficient ``*_friction``.
+    every direction while it touches; ``friction``: Coulomb with the coefficient ``*_friction``,
+    and on a sliding contact the viscous drag ``slide_drag_N_s_per_mm`` times its speed (the
+    regularised slide; 0: Coulomb's law alone).
     """
 
     side: str = "smooth"
@@ -171,6 +173,7 @@ class WallsConfig:
     side_friction: float = 0.0
     floor_friction: float = 0.0
     piston_friction: float = 0.0
+    slide_drag_N_s_per_mm: float = 0.0
 
 
 # how the piston is driven (docs/model.md, Load control)
@@ -279,6 +282,7 @@ _NON_NEGATIVE = {
     "walls.side_friction",
     "walls.floor_friction",
     "walls.piston_friction",
+    "walls.slide_drag_N_s_per_mm",
     "loading.ramp_s",
     "loading.hold_s",
     "loading.settle_rate_mm_s",
@@ -310,6 +314,7 @@ _OMITTED_AT_DEFAULT = {
     ("walls", "side_friction"): 0.0,
     ("walls", "floor_friction"): 0.0,
     ("walls", "piston_friction"): 0.0,
+    ("walls", "slide_drag_N_s_per_mm"): 0.0,
     # displacement control is the loading of every run before load control
     ("loading", "mode"): "displacement",
     ("loading", "loads_N"): (),

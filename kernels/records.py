@@ -98,6 +98,9 @@ class Walls(NamedTuple):
     rate: np.ndarray  # (W,) float64 [mm per tick]
     law: np.ndarray  # (W,) int64: SMOOTH, FIXED or FRICTION
     mu: np.ndarray  # (W,) float64: the Coulomb coefficient of a FRICTION wall
+    # (W,) float64: the viscous drag of a FRICTION wall's sliding contacts [N s/mm] (docs/model.md,
+    # Wall laws: the regularised slide; 0: Coulomb's law alone)
+    drag: np.ndarray
 
 
 class Lattice(NamedTuple):
@@ -132,6 +135,9 @@ class Contacts(NamedTuple):
     virtual: np.ndarray  # (n, D) int64: the wall of a virtual wall bar on axis a, or NO_WALL
     hold_until: np.ndarray  # (n,) float64: time [ticks] until which a caught support is held
     released: np.ndarray  # (n,) int64: releases of particle i within the current step
+    # (n, D) int64: stick/slip changes of axis a of particle i within the current step: a contact
+    # that slid and went back may not slide again in the step (kernels.verification.MAX_FLIPS)
+    flips: np.ndarray
     reaction: np.ndarray  # (W,) float64: each wall's normal reaction at the last record [N]
     shear: np.ndarray  # (W, D) float64: each wall's tangential force on the particles, by axis [N]
 
@@ -317,11 +323,12 @@ class Failure(NamedTuple):
 
 
 def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float,
-              laws=(SMOOTH, SMOOTH, SMOOTH, SMOOTH), mu=(0.0, 0.0, 0.0, 0.0)) -> Walls:  # fmt: skip
+              laws=(SMOOTH, SMOOTH, SMOOTH, SMOOTH), mu=(0.0, 0.0, 0.0, 0.0),
+              drag=(0.0, 0.0, 0.0, 0.0)) -> Walls:  # fmt: skip
     """The 2D box: side walls at 0 and ``width``, the floor at 0, the piston at ``height``.
 
-    The piston moves down by ``piston_rate_mm`` each tick. ``laws`` and ``mu``: per wall, in table
-    order (left, right, floor, piston).
+    The piston moves down by ``piston_rate_mm`` each tick. ``laws``, ``mu`` and ``drag`` [N s/mm]:
+    per wall, in table order (left, right, floor, piston).
     """
     return Walls(
         axis=np.array([0, 0, 1, 1], np.int64),
@@ -330,6 +337,7 @@ def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float,
         rate=np.array([0.0, 0.0, 0.0, float(piston_rate_mm)]),
         law=np.array(laws, np.int64),
         mu=np.array(mu, np.float64),
+        drag=np.array(drag, np.float64),
     )
 
 
@@ -349,6 +357,7 @@ def new_contacts(n: int, dim: int, n_walls: int) -> Contacts:
         virtual=np.full((n, dim), NO_WALL, np.int64),
         hold_until=np.zeros(n),
         released=np.zeros(n, np.int64),
+        flips=np.zeros((n, dim), np.int64),
         reaction=np.zeros(n_walls),
         shear=np.zeros((n_walls, dim)),
         tangent=np.full((n, dim), NO_WALL, np.int64),

@@ -609,7 +609,11 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
                  release, True, clear, ab, g)  # fmt: skip
         state.assemblies[0] += 1
         if friction is not None:
-            friction_loads(g, perm, walls, contacts)
+            friction_loads(g, perm, walls, contacts, u, dt_s)
+            for k in range(nslip):  # the slide drag's stiffness c / dt_s (symmetric: in the factor)
+                cd = walls.drag[slip_w[k]]
+                if cd > 0.0:
+                    ab[slip_b[k], hb] += cd / dt_s
         if relaxing:  # the rearrangement pass's tethers to the start (run_steps)
             for i in range(n):
                 c = tether[i]
@@ -1253,6 +1257,8 @@ def run_steps(
                 for a in range(dim):
                     u[i, a] = _predict(hist, wts, i, a, kind)
                 contacts.released[i] = 0
+                for a in range(dim):
+                    contacts.flips[i, a] = 0
             have_first = False
             its = 0
             for vl in range(numerics.max_verify + 1):
@@ -1584,7 +1590,7 @@ def run_steps(
             if (event != EVENT_NONE or step == 1
                     or t_new - loading.last_t[0] >= RECORD_LOG_SHARE * (t_new - ph_t0)
                     or abs(off_new[pw] - loading.last_off[0]) >= loading.record_dz):
-                reactions(work.g, lattice.perm, contacts, u, mat.kv, walls)
+                reactions(work.g, lattice.perm, contacts, u, mat.kv, walls, dt_s)
                 _count_bars(bars, nb_lattice, particles, counts)
                 _write_record(rec, loading.rows[0], step, t_new, nb_lattice, counts, it_step, res,
                               retries, contacts, off_new, walls, dim, force, event, level)
@@ -1597,7 +1603,7 @@ def run_steps(
             if loading.rows[0] >= rec.shape[0]:
                 return STOP
         elif rk < nrec and schedule.record_t[rk] <= t_new:
-            reactions(work.g, lattice.perm, contacts, u, mat.kv, walls)
+            reactions(work.g, lattice.perm, contacts, u, mat.kv, walls, dt_s)
             _count_bars(bars, nb_lattice, particles, counts)
             _write_record(rec, rk, step, t_new, nb_lattice, counts, it_step, res, retries, contacts,
                           off_new, walls, dim, 0.0, EVENT_NONE, 0)

@@ -133,12 +133,13 @@ def normal_force(i, w, walls, sup, g, p):
 
 
 @njit(cache=True)
-def friction_loads(g, perm, walls, contacts):
-    """Add the Coulomb force ``-slip mu N`` of every sliding tangential contact to ``g``.
+def friction_loads(g, perm, walls, contacts, u, dt_s):
+    """Add the force ``-slip mu N - c u / dt_s`` of every sliding tangential contact to ``g``.
 
     ``N`` is the normal reaction of the same contact in the same iterate, so a Newton solve meets
-    ``|T| = mu N`` at convergence; the tangent leaves the coupling out (a modified Newton for these
-    rows, docs/model.md).
+    ``|T| = mu N + c |v|`` at convergence (kernels.stepper._newton adds the coupling to the
+    tangent). ``c`` is the wall's slide drag ``walls.drag`` [N s/mm] and ``u / dt_s`` the slide's
+    speed over the step: the regularised slide of docs/model.md (Wall laws), 0 for Coulomb alone.
     """
     sup = contacts.support
     tan = contacts.tangent
@@ -150,6 +151,8 @@ def friction_loads(g, perm, walls, contacts):
             if w == NO_WALL or sup[i, b] == w:
                 continue
             g[p + b] -= contacts.slip[i, b] * walls.mu[w] * normal_force(i, w, walls, sup, g, p)
+            if walls.drag[w] > 0.0:
+                g[p + b] -= walls.drag[w] / dt_s * u[i, b]
 
 
 @njit(cache=True)
@@ -201,6 +204,16 @@ def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
                 continue
             if _distance(x0[i, a], walls.sign[w], off_old[w]) < lim:
                 vir[i, a] = w
+
+
+# Stick/slip changes of one tangential contact within a step after which it stays held: a contact
+# that slides and goes back (slide, stick) does not slide again until the next step. Measured on
+# pervious-pc025 (side walls mu 0.5): a contact whose normal reaction falls as it slides, faster
+# than its bars and the slide drag hold it (k + c / dt + mu dN/du < 0), has no sliding solution
+# near its start: the solve that lets it slide puts it back against its sliding direction, the
+# held one pushes it past mu N again, and the verifications alternate until the last loop
+# (docs/model.md, Wall laws; 12,000 of the 12,600 changes of a realization's long loops).
+MAX_FLIPS = 2
 
 
 @njit(cache=True)
@@ -262,14 +275,18 @@ def verify_supports(
                     continue
                 if sup[i, b] == w:  # sticking: the hold's force T against mu N
                     t = -g[p + b]
+                    if contacts.flips[i, b] >= MAX_FLIPS:
+                        continue  # it slid and went back in this step: it stays held
                     if abs(t) > walls.mu[w] * normal_force(i, w, walls, sup, g, p) + ftol:
                         sup[i, b] = NO_WALL
                         slip[i, b] = -1.0 if t > 0.0 else 1.0
+                        contacts.flips[i, b] += 1
                         changes += 1
                 elif slip[i, b] * u[i, b] < -ctol:  # sliding, but it went back: it sticks
                     sup[i, b] = w
                     pre[i, b] = 0.0
                     slip[i, b] = 0.0
+                    contacts.flips[i, b] += 1
                     changes += 1
         for a in range(dim):
             # a free axis, or one held by another wall's tangential law (a particle sticking to a
@@ -304,12 +321,13 @@ def verify_supports(
 
 
 @njit(cache=True)
-def reactions(g, perm, contacts, u, kv, walls):
+def reactions(g, perm, contacts, u, kv, walls, dt_s):
     """Sum the wall reactions into ``contacts.reaction`` (compressive positive).
 
     Supports give ``-g``; a virtual wall bar gives ``-kv u`` (its spring force on the particle).
     The tangential forces of the walls on the particles go into ``contacts.shear`` (W, D), by axis
-    (+ along the axis): a sticking contact's ``-g``, a sliding one's ``-slip mu N``.
+    (+ along the axis): a sticking contact's ``-g``, a sliding one's ``-slip mu N - c u / dt_s``
+    (:func:`friction_loads`; ``dt_s`` the last step's length).
     """
     out = contacts.reaction
     shear = contacts.shear
@@ -342,6 +360,8 @@ def reactions(g, perm, contacts, u, kv, walls):
             w = tan[i, a]
             if w != NO_WALL and sup[i, a] != w:
                 shear[w, a] -= contacts.slip[i, a] * walls.mu[w] * normal_force(i, w, walls, sup, g, p)
+                if walls.drag[w] > 0.0:
+                    shear[w, a] -= walls.drag[w] / dt_s * u[i, a]
 
 
 @njit(cache=True)

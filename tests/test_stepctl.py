@@ -360,6 +360,10 @@ def test_a_newton_cycle_is_found_and_its_advice_is_not_more_iterations():
     assert "repeat with period 2" in text and "max_newton_iterations" not in text
     coulomb = apply_overrides(cfg, {"walls.side": "friction", "walls.side_friction": 0.5})
     assert 'walls.side = "friction"' in message(coulomb, 2)
+    assert "set walls.slide_drag_N_s_per_mm" in message(coulomb, 2)
+    # with a drag already set, that advice would not be true: the generic pointer instead
+    dragged = apply_overrides(coulomb, {"walls.slide_drag_N_s_per_mm": 0.05})
+    assert "slide_drag" not in message(dragged, 2) and "failure snapshot" in message(dragged, 2)
     # friction with mu = 0 runs as a smooth wall (ensemble.compaction.wall_laws): no Coulomb advice
     smooth = apply_overrides(cfg, {"walls.side": "friction", "walls.side_friction": 0.0})
     assert "Coulomb" not in message(smooth, 2)

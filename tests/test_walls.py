@@ -128,6 +128,49 @@ def test_balances_with_self_weight_between_friction_walls(mu):
         assert (y_a == p.y_mm[2]).all()  # A stuck where it was
 
 
+def _slide(c, mu=0.3):
+    """The arch with a slide drag ``c`` [N s/mm]: its steps, A's heights and speeds [mm/s]."""
+    p, cfg, _ = arch(mu)
+    cfg = apply_overrides(cfg, {"walls.slide_drag_N_s_per_mm": c})
+    res = compact(cfg, p)
+    parts = res.snapshots[res.snapshots.kind == "particle"]
+    y_a = parts[parts.i == 2].y_mm.to_numpy()
+    return res.steps, y_a, np.diff(np.r_[p.y_mm[2], y_a]) / cfg.compaction.dt_s
+
+
+def test_the_slide_drag_adds_c_times_the_speed_and_vanishes_with_c():
+    """The regularised slide (docs/model.md, Wall laws): a sliding contact is pushed back by
+    mu N + c |v|. In the arch at mu 0.3 < tan(phi), A slides down the left wall in every step, so
+    the wall's shear is mu N + c |v_A| (N: the wall's normal reaction, which also holds D by its
+    virtual bars only, below 1e-4 of N, so rel=1e-3). As c -> 0, A's path goes to the Coulomb
+    one to first order: its last height moves ~ c (the ratio of two deviations a decade of c apart
+    is 0.1 for a linear dependence: measured 0.10; 0.05-0.15 leaves room for the O(c^2) term)."""
+    mu, c = 0.3, 1e-4
+    s, y_a, v_a = _slide(c, mu)
+    assert (v_a < -0.1).all()  # A slides down, about 1 mm/s, in each of the 5 steps
+    np.testing.assert_allclose(s.left_wall_shear_N.abs(), mu * s.left_wall_reaction_N + c * np.abs(v_a),
+                               rtol=1e-3)  # fmt: skip
+    # the drag takes 30-50 % of the shear here, so the check above is not the Coulomb term alone
+    assert (c * np.abs(v_a) > 0.3 * s.left_wall_shear_N.abs()).all()
+    _, y0, _ = _slide(0.0, mu)
+    _, y5, _ = _slide(1e-5, mu)
+    _, y6, _ = _slide(1e-6, mu)
+    d5, d6 = abs(y5[-1] - y0[-1]), abs(y6[-1] - y0[-1])
+    assert 0.05 < d6 / d5 < 0.15
+    assert d6 < 1e-4  # mm: with c = 1e-6 N s/mm the slide is Coulomb's to 0.1 um
+
+
+def test_the_slide_drag_leaves_fixed_walls_alone():
+    """The drag acts only on sliding contacts of friction walls: fixed walls give the same tables,
+    bit for bit, with any drag."""
+    p = layered(3, 4)
+    base = scene_config(p.width_mm, p.height_mm, 0.2, 1e-3, 1e-3, walls__side="fixed", walls__floor="fixed")
+    s0 = compact(base, p).steps
+    s1 = compact(apply_overrides(base, {"walls.slide_drag_N_s_per_mm": 1.0}), p).steps
+    pd.testing.assert_frame_equal(s0.drop(columns="wall_s", errors="ignore"),
+                                  s1.drop(columns="wall_s", errors="ignore"), check_exact=True)  # fmt: skip
+
+
 def test_smooth_walls_carry_no_shear():
     p = layered(3, 4)
     res = compact(scene_config(p.width_mm, p.height_mm, 0.2, 1e-3, 1e-3), p)
@@ -142,6 +185,7 @@ def test_smooth_walls_carry_no_shear():
         ("walls.floor", 1, "must be a string"),
         ("walls.piston_friction", -0.1, "must not be negative"),
         ("walls.side_friction", "high", "must be a number"),
+        ("walls.slide_drag_N_s_per_mm", -1e-3, "must not be negative"),
     ],
 )
 def test_bad_wall_values_name_the_key(key, value, match):
