@@ -34,17 +34,21 @@ FIGURE = ROOT / "docs" / "figures" / "validation" / "pervious-walls" / "pressure
 STEPS = {"compaction.dt_s": 0.05, "compaction.adaptive": True, "compaction.dt_max_s": 1.0,
          "compaction.max_verification_loops": 60}  # fmt: skip
 MU = 0.5  # steel on cement paste: the middle of the 0.2-0.7 usually quoted (docs/validation.md)
+# the slide drag of the Coulomb walls [N s/mm] (docs/model.md, Wall laws: without it no realization
+# of these scenes runs; docs/validation.md measures 0.05 against 0.005)
+DRAG = 0.05
 COMBINATIONS = {
     "smooth": {},
-    "sidemu05": {"walls.side": "friction", "walls.side_friction": MU},
+    "sidemu05": {"walls.side": "friction", "walls.side_friction": MU, "walls.slide_drag_N_s_per_mm": DRAG},
     "allmu05": {"walls.side": "friction", "walls.side_friction": MU, "walls.floor": "friction",
-                "walls.floor_friction": MU, "walls.piston": "friction", "walls.piston_friction": MU},
+                "walls.floor_friction": MU, "walls.piston": "friction", "walls.piston_friction": MU,
+                "walls.slide_drag_N_s_per_mm": DRAG},
     "fixed": {"walls.side": "fixed", "walls.floor": "fixed", "walls.piston": "fixed"},
     "endsfixed": {"walls.floor": "fixed", "walls.piston": "fixed"},
     "sidefixed": {"walls.side": "fixed"},
 }  # fmt: skip
-LABELS = {"smooth": "smooth (roller) walls", "sidemu05": f"side walls Coulomb mu={MU}",
-          "allmu05": f"all walls Coulomb mu={MU}", "fixed": "all walls fixed",
+LABELS = {"smooth": "smooth (roller) walls", "sidemu05": f"side walls Coulomb mu={MU}, drag {DRAG} N s/mm",
+          "allmu05": f"all walls Coulomb mu={MU}, drag {DRAG} N s/mm", "fixed": "all walls fixed",
           "endsfixed": "floor and piston fixed, smooth sides",
           "sidefixed": "side walls fixed, smooth floor and piston"}  # fmt: skip
 MIXES = {"pc025": 0.035, "pc030": 0.060}  # the measured maximum compaction at 80 kg
