@@ -625,10 +625,10 @@ def _failure_message(code: int, failure: R.Failure, cfg: Config, pos, rp, where,
                 f"; its last iterates repeat with period {period}: a kink of a contact or wall "
                 f"law that every iteration crosses again, which more iterations do not cure"
             )
-            laws, _, _ = wall_laws(cfg)  # friction with mu = 0 is a smooth wall there
+            laws, _, drags = wall_laws(cfg)  # friction with mu = 0 is a smooth wall there
             coulomb = list(dict.fromkeys(f"walls.{surface}" for surface, law
                                          in zip(WALL_SURFACES, laws, strict=True) if law == R.FRICTION))  # fmt: skip
-            if coulomb and cfg.walls.slide_drag_N_s_per_mm == 0.0:
+            if coulomb and not any(drags):
                 # docs/validation.md: without the slide drag no section-6 realization ran
                 hint = (
                     f"Coulomb walls ({', '.join(coulomb)} = \"friction\") without a slide drag do "

@@ -212,7 +212,8 @@ def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
 # than its bars and the slide drag hold it (k + c / dt + mu dN/du < 0), has no sliding solution
 # near its start: the solve that lets it slide puts it back against its sliding direction, the
 # held one pushes it past mu N again, and the verifications alternate until the last loop
-# (docs/model.md, Wall laws; 12,000 of the 12,600 changes of a realization's long loops).
+# (docs/model.md, Wall laws: 34,948 of the 36,091 changes in one realization's loops past the
+# eighth).
 MAX_FLIPS = 2
 
 
@@ -274,9 +275,9 @@ def verify_supports(
                 if w == NO_WALL or walls.law[w] != FRICTION:
                     continue
                 if sup[i, b] == w:  # sticking: the hold's force T against mu N
-                    t = -g[p + b]
                     if contacts.flips[i, b] >= MAX_FLIPS:
                         continue  # it slid and went back in this step: it stays held
+                    t = -g[p + b]
                     if abs(t) > walls.mu[w] * normal_force(i, w, walls, sup, g, p) + ftol:
                         sup[i, b] = NO_WALL
                         slip[i, b] = -1.0 if t > 0.0 else 1.0

@@ -76,11 +76,12 @@ def test_large_mu_is_fixed_and_zero_mu_is_smooth(fixed_wedge):
     assert p0.x_mm[0] < 3.0 - 1e-2
 
 
-def arch(mu, phi=PHI):
+def arch(mu, phi=PHI, **extra):
     """Five disks: D and D' in the floor corners, A and B on them against the side walls, C under
     the piston pressing A and B into the walls through bars at ``phi`` from the horizontal. On
     friction walls A and B stick while their shear stays below mu N, and slide down onto D and D'
-    (binder bars, 0.01 mm in) when it passes it; self-weight on."""
+    (binder bars, 0.01 mm in) when it passes it; self-weight on. ``extra``: more config keys, as
+    scene_config takes them."""
     r, rc = 1.0, 0.8
     d = 2 * r - 0.01
     width = 2 * r + 2 * d * np.cos(phi)
@@ -91,7 +92,8 @@ def arch(mu, phi=PHI):
     p = Packing(x, y, np.full(5, rc), np.full(5, r), width, yc + r)
     cfg = scene_config(width, yc + r, 0.05, 1e-3, 1e-3, compaction__self_weight=True,
                        walls__side="friction", walls__floor="friction", walls__piston="friction",
-                       walls__side_friction=mu, walls__floor_friction=mu, walls__piston_friction=mu)  # fmt: skip
+                       walls__side_friction=mu, walls__floor_friction=mu, walls__piston_friction=mu,
+                       **extra)  # fmt: skip
     return p, cfg, compact(cfg, p)
 
 
@@ -130,9 +132,7 @@ def test_balances_with_self_weight_between_friction_walls(mu):
 
 def _slide(c, mu=0.3):
     """The arch with a slide drag ``c`` [N s/mm]: its steps, A's heights and speeds [mm/s]."""
-    p, cfg, _ = arch(mu)
-    cfg = apply_overrides(cfg, {"walls.slide_drag_N_s_per_mm": c})
-    res = compact(cfg, p)
+    p, cfg, res = arch(mu, walls__slide_drag_N_s_per_mm=c)
     parts = res.snapshots[res.snapshots.kind == "particle"]
     y_a = parts[parts.i == 2].y_mm.to_numpy()
     return res.steps, y_a, np.diff(np.r_[p.y_mm[2], y_a]) / cfg.compaction.dt_s
