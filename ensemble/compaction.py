@@ -227,6 +227,7 @@ class _Lattice:
         # (kernels.stepper._predict), and the last step it was updated at
         self.predictor = R.new_predictor(S.N_PRED_HISTORY, n, DIM)
         self.last_step = -1
+        self.entry = None  # run_steps' compiled entry for this lattice's arguments (_call_run_steps)
 
     def leave(self) -> None:
         """Before another lattice takes over: zero this one's entries of the band buffers, which a
@@ -261,6 +262,44 @@ class _Bands:
             self.ab = np.zeros((ndof, hb + 1 + BAND_SLACK))
             self.abf = np.zeros((ndof, hb + 1 + BAND_SLACK))
         return self.ab, self.abf
+
+
+def _fingerprint(value) -> object:
+    """What Numba's type of ``value`` depends on, for the arguments of run_steps: an array's dtype,
+    dimension, layout, writeability and alignment; a record's type and its fields'; of anything
+    else, its Python type."""
+    if isinstance(value, np.ndarray):
+        f = value.flags
+        return value.dtype, value.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned
+    if isinstance(value, tuple):
+        return type(value), *(_fingerprint(v) for v in value)
+    return type(value)
+
+
+def _call_run_steps(lat: _Lattice, args: tuple, entries: dict) -> int:
+    """``kernels.stepper.run_steps(*args)`` through the entry point compiled for the arguments'
+    types, not through the dispatcher.
+
+    A call of a Numba dispatcher types every argument before it runs the compiled code: for the
+    18 records of arrays of ``run_steps`` about 60 us, paid at every return to Python (every
+    triangulation switch: a fifth of the steps of paper-section4 at dt 1e-4, docs/performance.md).
+    Within one compaction only the lattice's own records change between calls, so ``entries``
+    (one dict per compaction) maps the fingerprint of a lattice's records to the entry point of
+    ``run_steps`` for them: the first lattice of a kind goes through the dispatcher (which compiles
+    or loads the kernel) and its entry point is looked up among the compiled signatures once; every
+    later call runs the same machine code directly. Where no compiled signature matches (a plain
+    function under ``NUMBA_DISABLE_JIT=1``) the dispatcher is kept."""
+    if lat.entry is None:
+        key = _fingerprint((lat.lattice, lat.predictor, lat.bars, lat.work, lat.sparse))
+        lat.entry = entries.get(key)
+        if lat.entry is None:
+            run = S.run_steps
+            code = run(*args)
+            overloads = getattr(run, "overloads", None)
+            compiled = overloads.get(tuple(run.typeof_pyval(a) for a in args)) if overloads else None
+            lat.entry = entries[key] = compiled.entry_point if compiled is not None else run
+            return code
+    return lat.entry(*args)
 
 
 def _sparse_structure(tri: Triangulation, n: int, order: np.ndarray | None = None) -> tuple:
@@ -395,6 +434,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     lat = _Lattice(n, tri, int(c.sparse_min_dof), bands=bands)
     recent = [] if tri.always_rebuild else [lat]
     switches = 0
+    entries: dict = {}  # run_steps' entry points by the types of a lattice's records (_call_run_steps)
     state.rebuilt[0] = 1
     if 0.0 in snap_ticks:
         for s in snap_ticks[0.0]:
@@ -482,11 +522,11 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             bar = tqdm(total=n_steps, unit="step", desc=cfg.scene.name, leave=False, mininterval=0.5)
     try:
         while True:
-            code = S.run_steps(
+            code = _call_run_steps(lat, (
                 pos, particles, lat.lattice, walls, contacts, materials, numerics, schedule,
                 state, lat.predictor, lat.bars, lat.work, lat.sparse, failure, rec, loading,
                 friction, step_tol,
-            )  # fmt: skip
+            ), entries)  # fmt: skip
             step = int(state.step[0])
             if load_mode:
                 rows.append(rec[: int(loading.rows[0])].copy())

@@ -9,6 +9,7 @@ from __future__ import annotations
 import inspect
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from ensemble.compaction import compact, step_schedule
@@ -449,3 +450,39 @@ def test_the_loop_gets_none_for_what_the_scene_does_without(monkeypatch, over, g
     assert seen["loading"] is None or isinstance(seen["loading"], R.Loading)
     assert seen["friction"] is None or seen["friction"][R.LEFT] == 0.5
     assert seen["step_tol"] is None or seen["step_tol"] == cfg.compaction.step_tolerance
+
+
+def test_the_compiled_entry_point_gives_the_dispatchers_steps(monkeypatch):
+    """compact() calls run_steps' compiled entry point directly, without the dispatcher's typing of
+    its 18 records, once a lattice of the same types has been run (ensemble.compaction.
+    _call_run_steps): the same machine code, so the same steps bit for bit as through the
+    dispatcher. A jittered grid is rebuilt often and stops for snapshots, so the entry is taken."""
+    import ensemble.compaction as C
+    import kernels.stepper as S
+
+    rng = np.random.default_rng(3)
+    gx, gy = np.meshgrid(np.arange(5) * 2.0 + 1.0, np.arange(5) * 2.0 + 1.0)
+    x = gx.ravel() + rng.uniform(-0.05, 0.05, 25)
+    y = gy.ravel() + rng.uniform(-0.05, 0.05, 25)
+    p = Packing(x, y, np.full(25, 0.8), np.full(25, 1.0), 10.0, 10.0)
+    cfg = apply_overrides(make_cfg(materials__binder_viscosity_MPa_s=1e-3),
+                          {"compaction.displacement_mm": 1.0, "output.snapshots_at": [0.02, 0.05, 0.08]})
+    entries = []
+    real = C._call_run_steps
+
+    def spy(lat, args, known):
+        entries.append(lat.entry)
+        return real(lat, args, known)
+
+    monkeypatch.setattr(C, "_call_run_steps", spy)
+    fast = compact(cfg, p)
+    monkeypatch.setattr(C, "_call_run_steps", lambda lat, args, known: S.run_steps(*args))
+    slow = compact(cfg, p)
+    direct = [e for e in entries if e is not None and e is not S.run_steps]
+    assert len(direct) >= 1, f"no call took the entry point ({len(entries)} calls)"
+    drop = ["compaction_wall_s"]
+    fs = {k: v for k, v in fast.summary.items() if k not in drop}
+    ss = {k: v for k, v in slow.summary.items() if k not in drop}
+    assert fs == ss
+    pd.testing.assert_frame_equal(fast.steps, slow.steps, check_exact=True)
+    pd.testing.assert_frame_equal(fast.snapshots, slow.snapshots, check_exact=True)
