@@ -132,6 +132,16 @@ def normal_force(i, w, walls, sup, g, p):
     return nf if nf > 0.0 else 0.0
 
 
+@njit(cache=True, inline="always")
+def _subtract_slide(target, k, i, b, w, walls, contacts, g, p, u, dt_s):
+    """Subtract the force ``slip mu N + c u / dt_s`` of the sliding contact of particle ``i`` with
+    wall ``w`` along axis ``b`` from ``target[k]``: Coulomb's part first, then the slide drag's
+    (the regularised slide of docs/model.md, Wall laws), in the order both callers round in."""
+    target[k] -= contacts.slip[i, b] * walls.mu[w] * normal_force(i, w, walls, contacts.support, g, p)
+    if walls.drag[w] > 0.0:
+        target[k] -= walls.drag[w] / dt_s * u[i, b]
+
+
 @njit(cache=True)
 def friction_loads(g, perm, walls, contacts, u, dt_s):
     """Add the force ``-slip mu N - c u / dt_s`` of every sliding tangential contact to ``g``.
@@ -150,9 +160,7 @@ def friction_loads(g, perm, walls, contacts, u, dt_s):
             w = tan[i, b]
             if w == NO_WALL or sup[i, b] == w:
                 continue
-            g[p + b] -= contacts.slip[i, b] * walls.mu[w] * normal_force(i, w, walls, sup, g, p)
-            if walls.drag[w] > 0.0:
-                g[p + b] -= walls.drag[w] / dt_s * u[i, b]
+            _subtract_slide(g, p + b, i, b, w, walls, contacts, g, p, u, dt_s)
 
 
 @njit(cache=True)
@@ -360,9 +368,7 @@ def reactions(g, perm, contacts, u, kv, walls, dt_s):
                     out[w] -= r
             w = tan[i, a]
             if w != NO_WALL and sup[i, a] != w:
-                shear[w, a] -= contacts.slip[i, a] * walls.mu[w] * normal_force(i, w, walls, sup, g, p)
-                if walls.drag[w] > 0.0:
-                    shear[w, a] -= walls.drag[w] / dt_s * u[i, a]
+                _subtract_slide(shear[w], a, i, a, w, walls, contacts, g, p, u, dt_s)
 
 
 @njit(cache=True)
