@@ -18,7 +18,7 @@ import pandas as pd
 
 from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError
 from ensemble.errors import Jammed, SimulationError
-from ensemble.lattice import Triangulation, triangulate
+from ensemble.lattice import Triangulation, repair, triangulate
 from ensemble.particles import Packing
 from ensemble.snapshots import snapshot_schedule
 from ensemble.tables import BAR_TYPES
@@ -563,7 +563,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         switches += 1
                         break
                 else:
-                    tri = triangulate(pos[:, 0], pos[:, 1])
+                    # a few flips of the current one (kernels.lattice.lawson_flips), else Qhull
+                    tri = repair(prev.tri, pos, scale) or triangulate(pos[:, 0], pos[:, 1])
                     lat = _Lattice(n, tri, int(c.sparse_min_dof), prev, bands)
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:

@@ -17,12 +17,20 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from scipy.spatial import Delaunay, QhullError
 
-__all__ = ["Triangulation", "triangulate"]
+from kernels.lattice import lawson_flips
+
+__all__ = ["Triangulation", "repair", "triangulate"]
+
+# Flips allowed in a repair before Qhull takes over: a step moves each centre by a small fraction of
+# its radius, so a repair flips a handful of edges, and a long run of flips means a triangulation far
+# from the new one, which Qhull rebuilds in one call
+MAX_REPAIR_FLIPS_PER_TRIANGLE = 1
 
 
 @dataclass
 class Triangulation:
     triangles: np.ndarray  # (m, 3) int64, counter-clockwise
+    neighbors: np.ndarray  # (m, 3) int64: the triangle across the edge opposite each vertex, -1 on the hull
     quads: np.ndarray  # (q, 4) int64: interior edge (a, b), c opposite in one triangle, d in the other
     hull: np.ndarray  # (h,) int64, counter-clockwise hull loop
     edge_i: np.ndarray  # (e,) int64, i < j
@@ -70,7 +78,7 @@ def triangulate(x: np.ndarray, y: np.ndarray) -> Triangulation:
             ii, jj = np.minimum(order[:-1], order[1:]), np.maximum(order[:-1], order[1:])
         ei, ej = ii.astype(np.int64), jj.astype(np.int64)
         perm, hb = _band(n, ei, ej)
-        return Triangulation(empty3, empty4, np.zeros(0, np.int64), ei, ej, perm, hb, True)
+        return Triangulation(empty3, empty3, empty4, np.zeros(0, np.int64), ei, ej, perm, hb, True)
 
     simp = tri.simplices.astype(np.int64)
     # make every triangle counter-clockwise
@@ -80,6 +88,28 @@ def triangulate(x: np.ndarray, y: np.ndarray) -> Triangulation:
     simp[cw] = simp[cw][:, [0, 2, 1]]
     nbrs = tri.neighbors.astype(np.int64)
     nbrs[cw] = nbrs[cw][:, [0, 2, 1]]
+    return _from_triangles(n, simp, nbrs)
+
+
+def repair(tri: Triangulation, pos: np.ndarray, scale: float) -> Triangulation | None:
+    """The Delaunay triangulation of the moved centres ``pos`` (n, 2), by flipping the edges of
+    ``tri`` that have stopped being Delaunay (:func:`kernels.lattice.lawson_flips`), or None where
+    flips cannot give it (a triangle turned over, the hull changed, a degenerate flip): then
+    :func:`triangulate` calls Qhull. In general position the Delaunay triangulation is unique, so
+    the edges, and the band ordering built from them, are those Qhull would give; only the order
+    of the triangles differs, which no result depends on."""
+    if tri.always_rebuild:
+        return None
+    simp = tri.triangles.copy()
+    nbrs = tri.neighbors.copy()
+    flips = lawson_flips(pos, simp, nbrs, tri.hull, scale, MAX_REPAIR_FLIPS_PER_TRIANGLE * len(simp))
+    if flips < 0:
+        return None
+    return _from_triangles(len(pos), simp, nbrs)
+
+
+def _from_triangles(n: int, simp: np.ndarray, nbrs: np.ndarray) -> Triangulation:
+    """The lattice of counter-clockwise triangles ``simp`` with their ``nbrs`` (Qhull's convention)."""
     m = len(simp)
     t_idx = np.repeat(np.arange(m, dtype=np.int64), 3)
     k_idx = np.tile(np.arange(3, dtype=np.int64), m)
@@ -101,7 +131,7 @@ def triangulate(x: np.ndarray, y: np.ndarray) -> Triangulation:
     order = np.lexsort((ej, ei))
     ei, ej = ei[order].copy(), ej[order].copy()
     perm, hb = _band(n, ei, ej)
-    return Triangulation(simp, quads, hull, ei, ej, perm, hb, False)
+    return Triangulation(simp, nbrs, quads, hull, ei, ej, perm, hb, False)
 
 
 def _hull_loop(start: np.ndarray, end: np.ndarray) -> np.ndarray:

@@ -171,3 +171,141 @@ def brace_bars(pos, edge_i, edge_j, keep, nb, min_bracing, m, poor, kept):
             keep[total] = e
             total += 1
     return total
+
+
+@njit(cache=True)
+def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
+    """Repair a triangulation whose edges have stopped being Delaunay by flipping them (Lawson 1977).
+
+    By the Delaunay lemma (see the module's docstring) a triangulation of the convex hull whose
+    interior edges are all locally Delaunay is the Delaunay triangulation, and flipping the edges
+    that are not, one at a time, reaches it from any triangulation of the same hull (C. L. Lawson,
+    "Software for C1 surface interpolation", 1977; de Berg et al., *Computational Geometry*, 3rd ed.,
+    section 9.1). The centres move little between two rebuilds, so a few flips replace a Qhull
+    triangulation of all of them. The predicates and their tolerances are those of
+    :func:`delaunay_still_valid`, so the repaired triangulation passes it.
+
+    Parameters
+    ----------
+    pos : float64 array (n, 2)
+        Current centres [mm].
+    triangles, neighbors : int64 arrays (m, 3), changed in place
+        Counter-clockwise triangles, and for each the triangle across the edge opposite its
+        vertex ``k`` (-1 on the hull), as Qhull gives them (:func:`ensemble.lattice.triangulate`).
+    hull : int64 array (h,)
+        The convex-hull vertices in counter-clockwise order (flips do not change the hull).
+    scale : float
+        The length of the predicates' round-off tolerance (the mean particle size).
+    max_flips : int
+        Give up after this many flips.
+
+    Returns
+    -------
+    int
+        The number of flips, or -1 when flips cannot give the one Delaunay triangulation that Qhull
+        would: a triangle has turned over or the hull has become concave (the triangulation is no
+        longer one of the hull), an edge to flip lies in a quadrilateral that is not convex, or
+        ``max_flips`` were not enough; or the answer is a tie within the tolerances (a triangle
+        flat, a turn of the hull near flat but not exactly, an edge co-circular), where every
+        choice is Delaunay and Qhull's own round-off makes it. The arrays are then partly
+        flipped, and the caller triangulates afresh, so the lattice is always the one a Qhull
+        rebuild would give.
+    """
+    tol_o = 1e-10 * scale * scale
+    tol_c = 1e-10 * scale * scale * scale * scale
+    m = triangles.shape[0]
+    for t in range(m):
+        a = triangles[t, 0]
+        b = triangles[t, 1]
+        c = triangles[t, 2]
+        if orient2d(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1]) <= tol_o:
+            return -1
+    nh = hull.shape[0]
+    if nh >= 3:
+        for k in range(nh):
+            p = hull[(k - 1) % nh]
+            v = hull[k]
+            q = hull[(k + 1) % nh]
+            turn = orient2d(pos[p, 0], pos[p, 1], pos[v, 0], pos[v, 1], pos[q, 0], pos[q, 1])
+            # centres on one wall line are exactly collinear (a support holds each at its radius
+            # from the wall), and Qhull keeps them all on the hull; a turn near 0 is a tie
+            if turn != 0.0 and turn <= tol_o:
+                return -1
+    # the slots (t, k) to check, each at most once in the stack: an edge seen from triangle t,
+    # opposite its vertex k; a flip queues the four outer edges of its quadrilateral
+    stack = np.empty(3 * m, dtype=np.int64)
+    queued = np.ones(3 * m, dtype=np.bool_)
+    for s in range(3 * m):
+        stack[s] = 3 * m - 1 - s  # popped in the order of the triangles
+    top = 3 * m
+    flips = 0
+    while top > 0:
+        top -= 1
+        s = stack[top]
+        queued[s] = False
+        t = s // 3
+        k = s % 3
+        u = neighbors[t, k]
+        if u < 0:
+            continue
+        c = triangles[t, k]
+        a = triangles[t, (k + 1) % 3]
+        b = triangles[t, (k + 2) % 3]
+        lu = 0
+        while neighbors[u, lu] != t:
+            lu += 1
+        d = triangles[u, lu]
+        if incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1], pos[d, 0], pos[d, 1]) <= tol_c:
+            continue
+        # (c, a, b) and (d, b, a) counter-clockwise: the quadrilateral c, a, d, b; the new diagonal
+        # c-d makes (c, a, d) and (d, b, c), which must both be counter-clockwise
+        if (orient2d(pos[c, 0], pos[c, 1], pos[a, 0], pos[a, 1], pos[d, 0], pos[d, 1]) <= tol_o
+                or orient2d(pos[d, 0], pos[d, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1]) <= tol_o):  # fmt: skip
+            return -1
+        flips += 1
+        if flips > max_flips:
+            return -1
+        n_bc = neighbors[t, (k + 1) % 3]  # across b-c, opposite a in t
+        n_ca = neighbors[t, (k + 2) % 3]  # across c-a, opposite b in t
+        n_ad = neighbors[u, (lu + 1) % 3]  # across a-d, opposite b in u
+        n_db = neighbors[u, (lu + 2) % 3]  # across d-b, opposite a in u
+        triangles[t, 0] = c
+        triangles[t, 1] = a
+        triangles[t, 2] = d
+        neighbors[t, 0] = n_ad
+        neighbors[t, 1] = u
+        neighbors[t, 2] = n_ca
+        triangles[u, 0] = d
+        triangles[u, 1] = b
+        triangles[u, 2] = c
+        neighbors[u, 0] = n_bc
+        neighbors[u, 1] = t
+        neighbors[u, 2] = n_db
+        if n_ad >= 0:  # a-d now borders t
+            for j in range(3):
+                if neighbors[n_ad, j] == u:
+                    neighbors[n_ad, j] = t
+        if n_bc >= 0:  # b-c now borders u
+            for j in range(3):
+                if neighbors[n_bc, j] == t:
+                    neighbors[n_bc, j] = u
+        for s2 in (3 * t, 3 * t + 2, 3 * u, 3 * u + 2):
+            if not queued[s2]:
+                queued[s2] = True
+                stack[top] = s2
+                top += 1
+    for t in range(m):  # no tie left: every interior edge strictly Delaunay
+        for k in range(3):
+            u = neighbors[t, k]
+            if u > t:
+                c = triangles[t, k]
+                a = triangles[t, (k + 1) % 3]
+                b = triangles[t, (k + 2) % 3]
+                lu = 0
+                while neighbors[u, lu] != t:
+                    lu += 1
+                d = triangles[u, lu]
+                if incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1],
+                            pos[d, 0], pos[d, 1]) >= -tol_c:  # fmt: skip
+                    return -1
+    return flips

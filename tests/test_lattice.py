@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.spatial import Delaunay
 
-from ensemble.lattice import triangulate
-from kernels.lattice import delaunay_still_valid, edges_from_triangles, filter_bars
+from ensemble.lattice import repair, triangulate
+from kernels.lattice import delaunay_still_valid, edges_from_triangles, filter_bars, lawson_flips
 
 
 def _edge_set(tri_simplices):
@@ -79,3 +79,75 @@ def test_every_centre_is_a_vertex_on_a_floor_row():
     y = np.concatenate([np.full(len(np.arange(1.25, 40, 2.6)), 1.25), rng.uniform(3, 30, 60)])
     tri = triangulate(x, y)
     assert set(np.concatenate([tri.edge_i, tri.edge_j]).tolist()) == set(range(len(x)))
+
+
+def _same_lattice(a, b):
+    return (np.array_equal(a.edge_i, b.edge_i) and np.array_equal(a.edge_j, b.edge_j)
+            and np.array_equal(a.perm, b.perm) and a.hb == b.hb)  # fmt: skip
+
+
+def test_repair_by_flips_gives_qhulls_lattice_under_random_motion():
+    """Each time the stored triangulation stops being Delaunay, flipping its edges gives exactly
+    the edges and band ordering of a fresh Qhull triangulation, or declines (None) and Qhull runs.
+
+    The packing-like cloud (a jittered grid, with a floor row and a wall column of centres held on
+    one line, as supports hold them) moves by random steps of 0.5-3 % of the spacing."""
+    rng = np.random.default_rng(11)
+    gx, gy = np.meshgrid(np.arange(1.0, 12.0), np.arange(1.0, 10.0))
+    pts = np.column_stack([gx.ravel(), gy.ravel()]) + rng.uniform(-0.3, 0.3, size=(99, 2))
+    on_floor = pts[:, 1] < 1.5
+    on_wall = pts[:, 0] < 1.5
+    pts[on_floor, 1] = 0.7
+    pts[on_wall, 0] = 0.7
+    tri = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
+    repaired = declined = 0
+    for _ in range(400):
+        step = rng.normal(scale=rng.choice([0.005, 0.03]), size=pts.shape)
+        step[on_floor, 1] = 0.0  # held on their lines, exactly collinear
+        step[on_wall, 0] = 0.0
+        pts = pts + step
+        if delaunay_still_valid(pts, tri.triangles, tri.quads, tri.hull, 1.0):
+            continue
+        fresh = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
+        new = repair(tri, pts, 1.0)
+        if new is None:
+            declined += 1
+            tri = fresh
+            continue
+        repaired += 1
+        assert _same_lattice(new, fresh)
+        assert delaunay_still_valid(pts, new.triangles, new.quads, new.hull, 1.0)
+        # the neighbours stay consistent: t's k-th neighbour has t across the same two vertices
+        for t in range(len(new.triangles)):
+            for k in range(3):
+                u = new.neighbors[t, k]
+                if u >= 0:
+                    edge = {new.triangles[t, (k + 1) % 3], new.triangles[t, (k + 2) % 3]}
+                    assert edge <= set(new.triangles[u].tolist()) and t in new.neighbors[u]
+        tri = new
+    assert repaired > 100  # the flips are exercised, not only Qhull
+    assert declined > 0  # and so is the hand-over (a centre crossing the hull, or a tie)
+
+
+def test_flips_decline_what_they_cannot_repair():
+    """A turned-over triangle, a concave hull and a co-circular tie go back to Qhull (-1)."""
+    # the circle through (0,0), (2,0), (1,1.5) has centre (1, 5/12) and radius 13/12: a fourth
+    # vertex at (1,-1) lies outside it, so the diagonal is (0,0)-(2,0)
+    x = np.array([0.0, 2.0, 1.0, 1.0])
+    y = np.array([0.0, 0.0, 1.5, -1.0])
+    tri = triangulate(x, y)
+
+    def flips(xs, ys):
+        return lawson_flips(np.column_stack([xs, ys]), tri.triangles.copy(), tri.neighbors.copy(),
+                            tri.hull, 1.0, 10)  # fmt: skip
+
+    assert flips(x, y) == 0  # already Delaunay
+    y2 = y.copy()
+    y2[3] = -0.3  # inside the circle now: one flip, to the diagonal (1,1.5)-(1,-0.3)
+    assert flips(x, y2) == 1
+    y3 = y.copy()
+    y3[3] = 0.3  # above the diagonal: the bottom triangle turns over
+    assert flips(x, y3) == -1
+    y4 = y.copy()
+    y4[3] = -2.0 / 3.0  # on the circle, up to round-off: a tie
+    assert flips(x, y4) == -1
