@@ -73,6 +73,9 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
         "newton_per_step": s["newton_iterations"] / steps,
         "factorisations_per_step": s["factorisations"] / steps,
         "assemblies_per_step": s["assemblies"] / steps,
+        "rebuilds": s["rebuilds"],  # new triangulations (Lawson flips or Qhull), reuses of a recent one
+        "qhull_rebuilds": s.get("qhull_rebuilds", s["rebuilds"]),
+        "reuses": s["triangulation_reuses"],
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
     if split:
@@ -156,6 +159,7 @@ def main() -> None:
             f"{row['width_mm']:5.0f} mm  {row['particles']:6d} particles  {row['us_per_step']:10.0f} us a step "
             f"(CPU {row['cpu_us_per_step']:.0f})  Newton {row['newton_per_step']:.2f}  "
             f"factorisations {row['factorisations_per_step']:.2f}  CG {row['krylov_per_step']:.1f}  "
+            f"rebuilds {row['rebuilds']} (Qhull {row['qhull_rebuilds']}), reuses {row['reuses']}  "
             f"peak {row['peak_rss_mb']:.0f} MB",
             flush=True,
         )

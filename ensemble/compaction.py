@@ -434,6 +434,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
     lat = _Lattice(n, tri, int(c.sparse_min_dof), bands=bands)
     recent = [] if tri.always_rebuild else [lat]
     switches = 0
+    qhull_rebuilds = 0  # new triangulations that Lawson flips did not give (ensemble.lattice.repair)
     entries: dict = {}  # run_steps' entry points by the types of a lattice's records (_call_run_steps)
     state.rebuilt[0] = 1
     if 0.0 in snap_ticks:
@@ -472,6 +473,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             "retriangulations": int(state.retriangulations[0]),
             "rebuilds": int(state.rebuilds[0]),
             "triangulation_reuses": int(switches),
+            "qhull_rebuilds": int(qhull_rebuilds),  # of the rebuilds, those flips left to Qhull
             "newton_iterations": int(state.newton[0]),
             "assemblies": int(state.assemblies[0]),
             "factorisations": int(state.factorisations[0]),
@@ -564,7 +566,10 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
                         break
                 else:
                     # a few flips of the current one (kernels.lattice.lawson_flips), else Qhull
-                    tri = repair(prev.tri, pos, scale) or triangulate(pos[:, 0], pos[:, 1])
+                    tri = repair(prev.tri, pos, scale)
+                    if tri is None:
+                        tri = triangulate(pos[:, 0], pos[:, 1])
+                        qhull_rebuilds += 1
                     lat = _Lattice(n, tri, int(c.sparse_min_dof), prev, bands)
                     state.rebuilds[0] += 1
                     if not tri.always_rebuild:

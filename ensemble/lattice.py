@@ -17,7 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from scipy.spatial import Delaunay, QhullError
 
-from kernels.lattice import lawson_flips
+from kernels.lattice import lattice_edges, lawson_flips
 
 __all__ = ["Triangulation", "repair", "triangulate"]
 
@@ -100,47 +100,95 @@ def repair(tri: Triangulation, pos: np.ndarray, scale: float) -> Triangulation |
     of the triangles differs, which no result depends on."""
     if tri.always_rebuild:
         return None
-    simp = tri.triangles.copy()
-    nbrs = tri.neighbors.copy()
-    flips = lawson_flips(pos, simp, nbrs, tri.hull, scale, MAX_REPAIR_FLIPS_PER_TRIANGLE * len(simp))
+    mended = _mend_hull(tri, pos, 1e-10 * scale * scale)
+    if mended is None:
+        return None
+    simp, nbrs, hull = mended
+    flips = lawson_flips(pos, simp, nbrs, hull, scale, MAX_REPAIR_FLIPS_PER_TRIANGLE * len(simp))
     if flips < 0:
         return None
     return _from_triangles(len(pos), simp, nbrs)
 
 
+def _orient(pos, a, b, c):
+    """kernels.lattice.orient2d of index arrays, in the same order of operations."""
+    return (pos[b, 0] - pos[a, 0]) * (pos[c, 1] - pos[a, 1]) - (pos[b, 1] - pos[a, 1]) * (pos[c, 0] - pos[a, 0])
+
+
+def _mend_hull(tri: Triangulation, pos: np.ndarray, tol_o: float):
+    """Copies of ``tri``'s triangles, neighbours and hull with the hull brought up to date, or None.
+
+    A support holds a centre at exactly its radius from a wall, so the centres on one wall line are
+    exactly collinear, and Qhull puts them all on the hull. A centre that reaches the line inside a
+    hull edge ``a -> b`` leaves its triangle with that edge flat (orientation exactly 0): the
+    triangle goes and the centre joins the hull between ``a`` and ``b``. A hull centre ``v`` that
+    moves inward (a turn of the hull below ``-tol_o``) leaves the hull: the triangle of its two
+    hull neighbours and itself fills the notch. Anything else that is flat or near-flat is left to
+    :func:`kernels.lattice.lawson_flips`, which declines it (a tie), as it declines a hull that is
+    still not convex."""
+    simp, nbrs, hull = tri.triangles, tri.neighbors, tri.hull
+    o = _orient(pos, simp[:, 0], simp[:, 1], simp[:, 2])
+    flat = np.flatnonzero(o == 0.0)
+    turn = _orient(pos, np.roll(hull, 1), hull, np.roll(hull, -1))
+    inward = np.flatnonzero(turn < -tol_o)
+    if len(flat) == 0 and len(inward) == 0:
+        return simp.copy(), nbrs.copy(), hull.copy()
+    simp = simp.tolist()
+    nbrs = nbrs.tolist()
+    hull = hull.tolist()
+    gone = set()
+    for t in flat.tolist():
+        # the flat vertex k of t lies on the edge opposite it, which must be on the hull
+        ks = [k for k in range(3) if nbrs[t][k] < 0]
+        if len(ks) != 1:
+            return None
+        k = ks[0]
+        c, a, b = simp[t][k], simp[t][(k + 1) % 3], simp[t][(k + 2) % 3]
+        if np.dot(pos[a] - pos[c], pos[b] - pos[c]) >= 0.0:  # not strictly between a and b
+            return None
+        for j in ((k + 1) % 3, (k + 2) % 3):  # c-a... the two edges at c become hull edges
+            u = nbrs[t][j]
+            if u >= 0:
+                nbrs[u][nbrs[u].index(t)] = -1
+        gone.add(t)
+        at = hull.index(a)
+        if hull[(at + 1) % len(hull)] != b:
+            return None
+        hull.insert(at + 1, c)
+    for v in (int(tri.hull[i]) for i in inward.tolist()):
+        at = hull.index(v)
+        p, q = hull[at - 1], hull[(at + 1) % len(hull)]
+        if not _orient(pos, p, q, v) > tol_o:
+            return None
+        # the triangles of the hull edges p -> v and v -> q
+        t1 = next(t for t in range(len(simp)) if t not in gone and _has_edge(simp[t], nbrs[t], p, v))
+        t2 = next(t for t in range(len(simp)) if t not in gone and _has_edge(simp[t], nbrs[t], v, q))
+        new = len(simp)
+        simp.append([p, q, v])  # opposite p: q-v (t2), opposite q: v-p (t1), opposite v: the hull
+        nbrs.append([t2, t1, -1])
+        for t, (x, y) in ((t1, (p, v)), (t2, (v, q))):
+            k = next(k for k in range(3) if simp[t][(k + 1) % 3] == x and simp[t][(k + 2) % 3] == y)
+            nbrs[t][k] = new
+        hull.pop(at)
+    simp = np.array(simp, dtype=np.int64)
+    nbrs = np.array(nbrs, dtype=np.int64)
+    if gone:
+        keep = np.ones(len(simp), dtype=bool)
+        keep[list(gone)] = False
+        new_index = np.cumsum(keep) - 1
+        simp = simp[keep]
+        nbrs = nbrs[keep]
+        nbrs = np.where(nbrs >= 0, new_index[np.maximum(nbrs, 0)], -1)
+    return simp, nbrs, np.array(hull, dtype=np.int64)
+
+
+def _has_edge(t_vertices, t_nbrs, x, y) -> bool:
+    """Does the triangle have the hull edge ``x -> y`` (counter-clockwise, no neighbour across)?"""
+    return any(t_vertices[(k + 1) % 3] == x and t_vertices[(k + 2) % 3] == y and t_nbrs[k] < 0 for k in range(3))
+
+
 def _from_triangles(n: int, simp: np.ndarray, nbrs: np.ndarray) -> Triangulation:
     """The lattice of counter-clockwise triangles ``simp`` with their ``nbrs`` (Qhull's convention)."""
-    m = len(simp)
-    t_idx = np.repeat(np.arange(m, dtype=np.int64), 3)
-    k_idx = np.tile(np.arange(3, dtype=np.int64), m)
-    u_idx = nbrs.ravel()
-    # the edge opposite vertex k of triangle t runs from vertex k+1 to k+2, so (a, b, c) with c the
-    # vertex k stays counter-clockwise
-    av = simp[t_idx, (k_idx + 1) % 3]
-    bv = simp[t_idx, (k_idx + 2) % 3]
-    cv = simp[t_idx, k_idx]
-    inner = u_idx > t_idx  # each interior edge once, from its lower-numbered triangle
-    u_in = u_idx[inner]
-    dv = simp[u_in].sum(axis=1) - av[inner] - bv[inner]  # the vertex of u off the edge
-    quads = np.column_stack([av[inner], bv[inner], cv[inner], dv]).astype(np.int64)
-    boundary = u_idx == -1
-    # boundary edges a -> b of counter-clockwise triangles run counter-clockwise round the hull
-    hull = _hull_loop(av[boundary], bv[boundary])
-    ei = np.concatenate([np.minimum(av[inner], bv[inner]), np.minimum(av[boundary], bv[boundary])])
-    ej = np.concatenate([np.maximum(av[inner], bv[inner]), np.maximum(av[boundary], bv[boundary])])
-    order = np.lexsort((ej, ei))
-    ei, ej = ei[order].copy(), ej[order].copy()
+    quads, hull, ei, ej = lattice_edges(simp, nbrs, n)
     perm, hb = _band(n, ei, ej)
     return Triangulation(simp, nbrs, quads, hull, ei, ej, perm, hb, False)
-
-
-def _hull_loop(start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """The hull vertices in counter-clockwise order, from the directed boundary edges."""
-    nxt = dict(zip(start.tolist(), end.tolist(), strict=True))
-    first = int(start[0])
-    loop = [first]
-    cur = nxt[first]
-    while cur != first and len(loop) <= len(start):
-        loop.append(cur)
-        cur = nxt[cur]
-    return np.array(loop, dtype=np.int64)

@@ -309,3 +309,67 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
                             pos[d, 0], pos[d, 1]) >= -tol_c:  # fmt: skip
                     return -1
     return flips
+
+
+@njit(cache=True)
+def lattice_edges(triangles, neighbors, n):
+    """The quadrilaterals, hull loop and sorted edges of counter-clockwise ``triangles`` and their
+    ``neighbors`` (Qhull's convention) for :func:`delaunay_still_valid` and the bars.
+
+    Returns ``quads`` (q, 4): each interior edge once, from its lower-numbered triangle, as
+    ``a, b, c, d`` with ``(a, b, c)`` counter-clockwise and ``d`` across the edge; ``hull`` (h,):
+    the hull vertices counter-clockwise from the first boundary edge, which runs ``a -> b`` in a
+    counter-clockwise triangle; ``edge_i < edge_j`` (e,): every edge once, sorted by ``(i, j)``.
+    """
+    m = triangles.shape[0]
+    nq = 0
+    nh = 0
+    for t in range(m):
+        for k in range(3):
+            u = neighbors[t, k]
+            if u > t:
+                nq += 1
+            elif u < 0:
+                nh += 1
+    quads = np.empty((nq, 4), dtype=np.int64)
+    start = np.empty(nh, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    ne = nq + nh
+    key = np.empty(ne, dtype=np.int64)
+    q = 0
+    h = 0
+    for t in range(m):
+        for k in range(3):
+            u = neighbors[t, k]
+            # the edge opposite vertex k runs from vertex k+1 to k+2: (a, b, c) counter-clockwise
+            a = triangles[t, (k + 1) % 3]
+            b = triangles[t, (k + 2) % 3]
+            if u > t:
+                quads[q, 0] = a
+                quads[q, 1] = b
+                quads[q, 2] = triangles[t, k]
+                quads[q, 3] = triangles[u, 0] + triangles[u, 1] + triangles[u, 2] - a - b
+                key[q] = min(a, b) * n + max(a, b)
+                q += 1
+            elif u < 0:
+                start[h] = a
+                nxt[a] = b
+                key[nq + h] = min(a, b) * n + max(a, b)
+                h += 1
+    order = np.argsort(key)
+    edge_i = np.empty(ne, dtype=np.int64)
+    edge_j = np.empty(ne, dtype=np.int64)
+    for e in range(ne):
+        edge_i[e] = key[order[e]] // n
+        edge_j[e] = key[order[e]] % n
+    hull = np.empty(nh, dtype=np.int64)
+    if nh == 0:
+        return quads, hull, edge_i, edge_j
+    hull[0] = start[0]
+    cur = nxt[start[0]]
+    size = 1
+    while cur != start[0] and size < nh:
+        hull[size] = cur
+        size += 1
+        cur = nxt[cur]
+    return quads, hull[:size].copy(), edge_i, edge_j

@@ -888,3 +888,36 @@ def naive_band_pattern(edge_i, edge_j, perm, hb, dim, order):
     np.add.at(Ap, col + 1, 1)
     Ap = np.cumsum(Ap)
     return Ap, row.astype(np.int64), rb.astype(np.int64), (hb - (rb - cb)).astype(np.int64), q
+
+
+# =============================================================================================
+# Lattice: kernels/lattice.py (edges of a triangulation)
+# =============================================================================================
+
+
+def naive_lattice_edges(simp, nbrs):
+    """The quads, hull loop and sorted edges of counter-clockwise triangles, with numpy and a dict
+    (the package's code before kernels.lattice.lattice_edges compiled it)."""
+    m = len(simp)
+    t_idx = np.repeat(np.arange(m, dtype=np.int64), 3)
+    k_idx = np.tile(np.arange(3, dtype=np.int64), m)
+    u_idx = nbrs.ravel()
+    av = simp[t_idx, (k_idx + 1) % 3]
+    bv = simp[t_idx, (k_idx + 2) % 3]
+    cv = simp[t_idx, k_idx]
+    inner = u_idx > t_idx
+    u_in = u_idx[inner]
+    dv = simp[u_in].sum(axis=1) - av[inner] - bv[inner]
+    quads = np.column_stack([av[inner], bv[inner], cv[inner], dv]).astype(np.int64)
+    boundary = u_idx == -1
+    start, end = av[boundary], bv[boundary]
+    nxt = dict(zip(start.tolist(), end.tolist(), strict=True))
+    loop = [int(start[0])]
+    cur = nxt[loop[0]]
+    while cur != loop[0] and len(loop) <= len(start):
+        loop.append(cur)
+        cur = nxt[cur]
+    ei = np.concatenate([np.minimum(av[inner], bv[inner]), np.minimum(start, end)])
+    ej = np.concatenate([np.maximum(av[inner], bv[inner]), np.maximum(start, end)])
+    order = np.lexsort((ej, ei))
+    return quads, np.array(loop, dtype=np.int64), ei[order], ej[order]

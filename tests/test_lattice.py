@@ -4,7 +4,14 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from ensemble.lattice import repair, triangulate
-from kernels.lattice import delaunay_still_valid, edges_from_triangles, filter_bars, lawson_flips
+from kernels.lattice import (
+    delaunay_still_valid,
+    edges_from_triangles,
+    filter_bars,
+    lattice_edges,
+    lawson_flips,
+)
+from tests.naive import naive_lattice_edges
 
 
 def _edge_set(tri_simplices):
@@ -129,6 +136,43 @@ def test_repair_by_flips_gives_qhulls_lattice_under_random_motion():
     assert declined > 0  # and so is the hand-over (a centre crossing the hull, or a tie)
 
 
+def test_repair_follows_centres_onto_and_off_the_floor_line():
+    """Centres that reach the floor line are held on it exactly (as a support holds them), and
+    some lift off again: the hull gains and loses vertices, and the repair still gives Qhull's
+    lattice, or declines."""
+    rng = np.random.default_rng(12)
+    gx, gy = np.meshgrid(np.arange(1.0, 12.0), np.arange(1.0, 8.0))
+    pts = np.column_stack([gx.ravel(), gy.ravel()]) + rng.uniform(-0.3, 0.3, size=(77, 2))
+    floor = 0.85
+    pts[pts[:, 1] < 1.0, 1] = floor
+    tri = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
+    repaired = declined = joined = left = 0
+    for _ in range(600):
+        on = pts[:, 1] == floor
+        step = rng.normal(scale=0.01, size=pts.shape)
+        step[:, 1] -= 0.004  # a settling drift down onto the floor
+        lift = on & (rng.random(len(pts)) < 0.02)
+        step[on & ~lift, 1] = 0.0
+        step[lift, 1] = np.abs(step[lift, 1]) + 0.005
+        pts = pts + step
+        pts[pts[:, 1] < floor, 1] = floor  # held on the line, exactly collinear
+        if delaunay_still_valid(pts, tri.triangles, tri.quads, tri.hull, 1.0):
+            continue
+        fresh = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
+        new = repair(tri, pts, 1.0)
+        if new is None:
+            declined += 1
+            tri = fresh
+            continue
+        repaired += 1
+        joined += len(set(new.hull.tolist()) - set(tri.hull.tolist()))
+        left += len(set(tri.hull.tolist()) - set(new.hull.tolist()))
+        assert _same_lattice(new, fresh)
+        assert set(new.hull.tolist()) == set(fresh.hull.tolist())
+        tri = new
+    assert repaired > 50 and joined > 5 and left > 5  # both hull changes are exercised
+
+
 def test_flips_decline_what_they_cannot_repair():
     """A turned-over triangle, a concave hull and a co-circular tie go back to Qhull (-1)."""
     # the circle through (0,0), (2,0), (1,1.5) has centre (1, 5/12) and radius 13/12: a fourth
@@ -151,3 +195,15 @@ def test_flips_decline_what_they_cannot_repair():
     y4 = y.copy()
     y4[3] = -2.0 / 3.0  # on the circle, up to round-off: a tie
     assert flips(x, y4) == -1
+
+
+def test_lattice_edges_equal_the_numpy_twin():
+    """Quads, hull loop and sorted edges of Qhull triangulations, compiled and in numpy, equal."""
+    rng = np.random.default_rng(4)
+    for n in (3, 4, 7, 60, 300):
+        pts = rng.uniform(0, 10, size=(n, 2))
+        tri = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
+        got = lattice_edges(tri.triangles, tri.neighbors, n)
+        want = naive_lattice_edges(tri.triangles, tri.neighbors)
+        for g, w in zip(got, want, strict=True):
+            assert np.array_equal(g, w)
