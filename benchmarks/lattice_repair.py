@@ -63,7 +63,9 @@ def one(width: float, seed: int, dt: float, travel: float) -> dict:
         C.repair = repair
     steps = res.summary["steps"]
     a = np.array(calls, dtype=float).reshape(-1, 3)
-    return {"width_mm": width, "particles": len(packing), "steps": steps, "rebuilds": len(a),
+    if len(a) == 0:  # no rebuild in this travel
+        a = np.zeros((1, 3))
+    return {"width_mm": width, "particles": len(packing), "steps": steps, "rebuilds": len(calls),
             "repaired": int(a[:, 2].sum()), "repair_ms": 1e3 * np.median(a[:, 0]),
             "qhull_ms": 1e3 * np.median(a[:, 1]), "repair_us_step": 1e6 * a[:, 0].sum() / steps,
             "qhull_us_step": 1e6 * a[:, 1].sum() / steps}  # fmt: skip
