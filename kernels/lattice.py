@@ -41,6 +41,34 @@ def incircle(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @njit(cache=True)
+def _covers_hull(pos, triangles, hull, tol_o, strict):
+    """Is every triangle counter-clockwise and the hull convex, within ``tol_o``?
+
+    Not ``strict`` (the check of :func:`delaunay_still_valid`): a triangle or a turn of the hull
+    fails below ``-tol_o``. ``strict`` (:func:`lawson_flips`, which must not decide a tie): a
+    triangle fails at or below ``+tol_o``, a turn too unless exactly 0 (centres on one wall line
+    are exactly collinear, a support holding each at its radius from the wall, and Qhull keeps
+    them all on the hull)."""
+    for t in range(triangles.shape[0]):
+        a = triangles[t, 0]
+        b = triangles[t, 1]
+        c = triangles[t, 2]
+        o = orient2d(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1])
+        if (o <= tol_o) if strict else (o < -tol_o):
+            return False
+    nh = hull.shape[0]
+    if nh >= 3:
+        for k in range(nh):
+            p = hull[(k - 1) % nh]
+            v = hull[k]
+            q = hull[(k + 1) % nh]
+            turn = orient2d(pos[p, 0], pos[p, 1], pos[v, 0], pos[v, 1], pos[q, 0], pos[q, 1])
+            if (turn != 0.0 and turn <= tol_o) if strict else (turn < -tol_o):
+                return False
+    return True
+
+
+@njit(cache=True)
 def delaunay_still_valid(pos, triangles, quads, hull, scale):
     """Is the stored triangulation still the Delaunay triangulation of the moved centres?
 
@@ -67,20 +95,8 @@ def delaunay_still_valid(pos, triangles, quads, hull, scale):
     """
     tol_o = 1e-10 * scale * scale
     tol_c = 1e-10 * scale * scale * scale * scale
-    for t in range(triangles.shape[0]):
-        a = triangles[t, 0]
-        b = triangles[t, 1]
-        c = triangles[t, 2]
-        if orient2d(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1]) < -tol_o:
-            return False
-    nh = hull.shape[0]
-    if nh >= 3:
-        for k in range(nh):
-            p = hull[(k - 1) % nh]
-            v = hull[k]
-            q = hull[(k + 1) % nh]
-            if orient2d(pos[p, 0], pos[p, 1], pos[v, 0], pos[v, 1], pos[q, 0], pos[q, 1]) < -tol_o:
-                return False
+    if not _covers_hull(pos, triangles, hull, tol_o, False):
+        return False
     for e in range(quads.shape[0]):
         a = quads[e, 0]
         b = quads[e, 1]
@@ -173,6 +189,37 @@ def brace_bars(pos, edge_i, edge_j, keep, nb, min_bracing, m, poor, kept):
     return total
 
 
+@njit(cache=True, inline="always")
+def _quad(triangles, neighbors, t, k, u):
+    """The edge of triangle ``t`` opposite its vertex ``k``, with ``u`` across it, as the
+    quadrilateral ``a, b, c, d`` (``(a, b, c)`` counter-clockwise, ``c`` that vertex, ``d`` the
+    vertex of ``u`` off the edge), and ``d``'s index in ``u``."""
+    c = triangles[t, k]
+    a = triangles[t, (k + 1) % 3]
+    b = triangles[t, (k + 2) % 3]
+    lu = 0
+    while neighbors[u, lu] != t:
+        lu += 1
+    return a, b, c, triangles[u, lu], lu
+
+
+@njit(cache=True, inline="always")
+def _set_triangle(triangles, neighbors, t, v0, v1, v2, n0, n1, n2):
+    """Triangle ``t`` becomes ``(v0, v1, v2)``, with ``n_k`` across the edge opposite ``v_k``."""
+    triangles[t, 0] = v0
+    triangles[t, 1] = v1
+    triangles[t, 2] = v2
+    neighbors[t, 0] = n0
+    neighbors[t, 1] = n1
+    neighbors[t, 2] = n2
+
+
+@njit(cache=True, inline="always")
+def _incircle_at(pos, a, b, c, d):
+    """:func:`incircle` of the centres ``a, b, c, d``."""
+    return incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1], pos[d, 0], pos[d, 1])
+
+
 @njit(cache=True)
 def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
     """Repair a triangulation whose edges have stopped being Delaunay by flipping them (Lawson 1977).
@@ -214,23 +261,8 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
     tol_o = 1e-10 * scale * scale
     tol_c = 1e-10 * scale * scale * scale * scale
     m = triangles.shape[0]
-    for t in range(m):
-        a = triangles[t, 0]
-        b = triangles[t, 1]
-        c = triangles[t, 2]
-        if orient2d(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1]) <= tol_o:
-            return -1
-    nh = hull.shape[0]
-    if nh >= 3:
-        for k in range(nh):
-            p = hull[(k - 1) % nh]
-            v = hull[k]
-            q = hull[(k + 1) % nh]
-            turn = orient2d(pos[p, 0], pos[p, 1], pos[v, 0], pos[v, 1], pos[q, 0], pos[q, 1])
-            # centres on one wall line are exactly collinear (a support holds each at its radius
-            # from the wall), and Qhull keeps them all on the hull; a turn near 0 is a tie
-            if turn != 0.0 and turn <= tol_o:
-                return -1
+    if not _covers_hull(pos, triangles, hull, tol_o, True):
+        return -1
     # the slots (t, k) to check, each at most once in the stack: an edge seen from triangle t,
     # opposite its vertex k; a flip queues the four outer edges of its quadrilateral
     stack = np.empty(3 * m, dtype=np.int64)
@@ -248,14 +280,8 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
         u = neighbors[t, k]
         if u < 0:
             continue
-        c = triangles[t, k]
-        a = triangles[t, (k + 1) % 3]
-        b = triangles[t, (k + 2) % 3]
-        lu = 0
-        while neighbors[u, lu] != t:
-            lu += 1
-        d = triangles[u, lu]
-        if incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1], pos[d, 0], pos[d, 1]) <= tol_c:
+        a, b, c, d, lu = _quad(triangles, neighbors, t, k, u)
+        if _incircle_at(pos, a, b, c, d) <= tol_c:
             continue
         # (c, a, b) and (d, b, a) counter-clockwise: the quadrilateral c, a, d, b; the new diagonal
         # c-d makes (c, a, d) and (d, b, c), which must both be counter-clockwise
@@ -269,18 +295,8 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
         n_ca = neighbors[t, (k + 2) % 3]  # across c-a, opposite b in t
         n_ad = neighbors[u, (lu + 1) % 3]  # across a-d, opposite b in u
         n_db = neighbors[u, (lu + 2) % 3]  # across d-b, opposite a in u
-        triangles[t, 0] = c
-        triangles[t, 1] = a
-        triangles[t, 2] = d
-        neighbors[t, 0] = n_ad
-        neighbors[t, 1] = u
-        neighbors[t, 2] = n_ca
-        triangles[u, 0] = d
-        triangles[u, 1] = b
-        triangles[u, 2] = c
-        neighbors[u, 0] = n_bc
-        neighbors[u, 1] = t
-        neighbors[u, 2] = n_db
+        _set_triangle(triangles, neighbors, t, c, a, d, n_ad, u, n_ca)
+        _set_triangle(triangles, neighbors, u, d, b, c, n_bc, t, n_db)
         if n_ad >= 0:  # a-d now borders t
             for j in range(3):
                 if neighbors[n_ad, j] == u:
@@ -298,15 +314,8 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
         for k in range(3):
             u = neighbors[t, k]
             if u > t:
-                c = triangles[t, k]
-                a = triangles[t, (k + 1) % 3]
-                b = triangles[t, (k + 2) % 3]
-                lu = 0
-                while neighbors[u, lu] != t:
-                    lu += 1
-                d = triangles[u, lu]
-                if incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1],
-                            pos[d, 0], pos[d, 1]) >= -tol_c:  # fmt: skip
+                a, b, c, d, lu = _quad(triangles, neighbors, t, k, u)
+                if _incircle_at(pos, a, b, c, d) >= -tol_c:
                     return -1
     return flips
 

@@ -93,6 +93,21 @@ def _same_lattice(a, b):
             and np.array_equal(a.perm, b.perm) and a.hb == b.hb)  # fmt: skip
 
 
+def _rebuild(tri, pts):
+    """As a compaction step does: keep ``tri`` while valid (None), else the repair (checked equal to
+    Qhull's lattice and valid), or Qhull's where the repair declines. Returns (next, how)."""
+    if delaunay_still_valid(pts, tri.triangles, tri.quads, tri.hull, 1.0):
+        return tri, None
+    fresh = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
+    new = repair(tri, pts, 1.0)
+    if new is None:
+        return fresh, "qhull"
+    assert _same_lattice(new, fresh)
+    assert set(new.hull.tolist()) == set(fresh.hull.tolist())
+    assert delaunay_still_valid(pts, new.triangles, new.quads, new.hull, 1.0)
+    return new, "flips"
+
+
 def test_repair_by_flips_gives_qhulls_lattice_under_random_motion():
     """Each time the stored triangulation stops being Delaunay, flipping its edges gives exactly
     the edges and band ordering of a fresh Qhull triangulation, or declines (None) and Qhull runs.
@@ -113,17 +128,12 @@ def test_repair_by_flips_gives_qhulls_lattice_under_random_motion():
         step[on_floor, 1] = 0.0  # held on their lines, exactly collinear
         step[on_wall, 0] = 0.0
         pts = pts + step
-        if delaunay_still_valid(pts, tri.triangles, tri.quads, tri.hull, 1.0):
+        new, how = _rebuild(tri, pts)
+        declined += how == "qhull"
+        repaired += how == "flips"
+        if how != "flips":
+            tri = new
             continue
-        fresh = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
-        new = repair(tri, pts, 1.0)
-        if new is None:
-            declined += 1
-            tri = fresh
-            continue
-        repaired += 1
-        assert _same_lattice(new, fresh)
-        assert delaunay_still_valid(pts, new.triangles, new.quads, new.hull, 1.0)
         # the neighbours stay consistent: t's k-th neighbour has t across the same two vertices
         for t in range(len(new.triangles)):
             for k in range(3):
@@ -156,19 +166,12 @@ def test_repair_follows_centres_onto_and_off_the_floor_line():
         step[lift, 1] = np.abs(step[lift, 1]) + 0.005
         pts = pts + step
         pts[pts[:, 1] < floor, 1] = floor  # held on the line, exactly collinear
-        if delaunay_still_valid(pts, tri.triangles, tri.quads, tri.hull, 1.0):
-            continue
-        fresh = triangulate(pts[:, 0].copy(), pts[:, 1].copy())
-        new = repair(tri, pts, 1.0)
-        if new is None:
-            declined += 1
-            tri = fresh
-            continue
-        repaired += 1
-        joined += len(set(new.hull.tolist()) - set(tri.hull.tolist()))
-        left += len(set(tri.hull.tolist()) - set(new.hull.tolist()))
-        assert _same_lattice(new, fresh)
-        assert set(new.hull.tolist()) == set(fresh.hull.tolist())
+        new, how = _rebuild(tri, pts)
+        declined += how == "qhull"
+        if how == "flips":
+            repaired += 1
+            joined += len(set(new.hull.tolist()) - set(tri.hull.tolist()))
+            left += len(set(tri.hull.tolist()) - set(new.hull.tolist()))
         tri = new
     assert repaired > 50 and joined > 5 and left > 5  # both hull changes are exercised
 
