@@ -126,55 +126,52 @@ def _mend_hull(tri: Triangulation, pos: np.ndarray, tol_o: float):
     hull neighbours and itself fills the notch. Anything else that is flat or near-flat is left to
     :func:`kernels.lattice.lawson_flips`, which declines it (a tie), as it declines a hull that is
     still not convex."""
-    simp, nbrs, hull = tri.triangles, tri.neighbors, tri.hull
+    simp, nbrs, hull = tri.triangles.copy(), tri.neighbors.copy(), tri.hull
     o = _orient(pos, simp[:, 0], simp[:, 1], simp[:, 2])
     flat = np.flatnonzero(o == 0.0)
     turn = _orient(pos, np.roll(hull, 1), hull, np.roll(hull, -1))
-    inward = np.flatnonzero(turn < -tol_o)
+    inward = hull[turn < -tol_o].tolist()
     if len(flat) == 0 and len(inward) == 0:
-        return simp.copy(), nbrs.copy(), hull.copy()
-    simp = simp.tolist()
-    nbrs = nbrs.tolist()
-    hull = hull.tolist()
-    gone = set()
+        return simp, nbrs, hull.copy()
+    hull = hull.tolist()  # a short list: the hull's centres
+    gone = []
     for t in flat.tolist():
         # the flat vertex k of t lies on the edge opposite it, which must be on the hull
-        ks = [k for k in range(3) if nbrs[t][k] < 0]
+        ks = np.flatnonzero(nbrs[t] < 0)
         if len(ks) != 1:
             return None
-        k = ks[0]
-        c, a, b = simp[t][k], simp[t][(k + 1) % 3], simp[t][(k + 2) % 3]
-        if np.dot(pos[a] - pos[c], pos[b] - pos[c]) >= 0.0:  # not strictly between a and b
-            return None
-        for j in ((k + 1) % 3, (k + 2) % 3):  # c-a... the two edges at c become hull edges
-            u = nbrs[t][j]
-            if u >= 0:
-                nbrs[u][nbrs[u].index(t)] = -1
-        gone.add(t)
+        k = int(ks[0])
+        c, a, b = int(simp[t, k]), int(simp[t, (k + 1) % 3]), int(simp[t, (k + 2) % 3])
         at = hull.index(a)
-        if hull[(at + 1) % len(hull)] != b:
-            return None
+        if hull[(at + 1) % len(hull)] != b or np.dot(pos[a] - pos[c], pos[b] - pos[c]) >= 0.0:
+            return None  # not a hull edge, or c not strictly between its ends
+        for j in ((k + 1) % 3, (k + 2) % 3):  # the two edges at c become hull edges
+            u = nbrs[t, j]
+            if u >= 0:
+                nbrs[u, nbrs[u] == t] = -1
+        gone.append(t)
         hull.insert(at + 1, c)
-    for v in (int(tri.hull[i]) for i in inward.tolist()):
+    for v in inward:
         at = hull.index(v)
         p, q = hull[at - 1], hull[(at + 1) % len(hull)]
         if not _orient(pos, p, q, v) > tol_o:
             return None
-        # the triangles of the hull edges p -> v and v -> q
-        t1 = next(t for t in range(len(simp)) if t not in gone and _has_edge(simp[t], nbrs[t], p, v))
-        t2 = next(t for t in range(len(simp)) if t not in gone and _has_edge(simp[t], nbrs[t], v, q))
+        # the triangles of the hull edges p -> v and v -> q, among those of v
+        around = [t for t in np.flatnonzero((simp == v).any(axis=1)).tolist() if t not in gone]
+        t1 = _with_hull_edge(simp, nbrs, around, p, v)
+        t2 = _with_hull_edge(simp, nbrs, around, v, q)
+        if t1 is None or t2 is None:
+            return None
         new = len(simp)
-        simp.append([p, q, v])  # opposite p: q-v (t2), opposite q: v-p (t1), opposite v: the hull
-        nbrs.append([t2, t1, -1])
-        for t, (x, y) in ((t1, (p, v)), (t2, (v, q))):
-            k = next(k for k in range(3) if simp[t][(k + 1) % 3] == x and simp[t][(k + 2) % 3] == y)
-            nbrs[t][k] = new
+        nbrs[t1[0], t1[1]] = new
+        nbrs[t2[0], t2[1]] = new
+        # opposite p: q-v (t2), opposite q: v-p (t1), opposite v: the hull
+        simp = np.vstack([simp, np.array([[p, q, v]], dtype=np.int64)])
+        nbrs = np.vstack([nbrs, np.array([[t2[0], t1[0], -1]], dtype=np.int64)])
         hull.pop(at)
-    simp = np.array(simp, dtype=np.int64)
-    nbrs = np.array(nbrs, dtype=np.int64)
     if gone:
         keep = np.ones(len(simp), dtype=bool)
-        keep[list(gone)] = False
+        keep[gone] = False
         new_index = np.cumsum(keep) - 1
         simp = simp[keep]
         nbrs = nbrs[keep]
@@ -182,9 +179,14 @@ def _mend_hull(tri: Triangulation, pos: np.ndarray, tol_o: float):
     return simp, nbrs, np.array(hull, dtype=np.int64)
 
 
-def _has_edge(t_vertices, t_nbrs, x, y) -> bool:
-    """Does the triangle have the hull edge ``x -> y`` (counter-clockwise, no neighbour across)?"""
-    return any(t_vertices[(k + 1) % 3] == x and t_vertices[(k + 2) % 3] == y and t_nbrs[k] < 0 for k in range(3))
+def _with_hull_edge(simp, nbrs, candidates, x, y):
+    """The triangle of ``candidates`` with the hull edge ``x -> y`` (counter-clockwise, nothing
+    across), and the slot of that edge: ``(t, k)``, or None."""
+    for t in candidates:
+        for k in range(3):
+            if simp[t, (k + 1) % 3] == x and simp[t, (k + 2) % 3] == y and nbrs[t, k] < 0:
+                return t, k
+    return None
 
 
 def _from_triangles(n: int, simp: np.ndarray, nbrs: np.ndarray) -> Triangulation:
