@@ -255,8 +255,8 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
         ``max_flips`` were not enough; or the answer is a tie within the tolerances (a triangle
         flat, a turn of the hull near flat but not exactly, an edge co-circular), where every
         choice is Delaunay and Qhull's own round-off makes it. The arrays are then partly
-        flipped, and the caller triangulates afresh, so the lattice is always the one a Qhull
-        rebuild would give.
+        flipped, and the caller triangulates afresh: where the answer is unique the lattice is
+        the one a Qhull rebuild gives (tests/test_lattice.py compares them).
     """
     tol_o = 1e-10 * scale * scale
     tol_c = 1e-10 * scale * scale * scale * scale
