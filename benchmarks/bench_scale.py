@@ -74,7 +74,7 @@ def one(width: float, seed: int, dt: float, travel: float, split: bool, sparse_m
         "factorisations_per_step": s["factorisations"] / steps,
         "assemblies_per_step": s["assemblies"] / steps,
         "rebuilds": s["rebuilds"],  # new triangulations (Lawson flips or Qhull), reuses of a recent one
-        "qhull_rebuilds": s.get("qhull_rebuilds", s["rebuilds"]),
+        "qhull_rebuilds": s.get("qhull_rebuilds", s["rebuilds"]),  # a tree before the flips: all Qhull
         "reuses": s["triangulation_reuses"],
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }

@@ -215,6 +215,15 @@ def _set_triangle(triangles, neighbors, t, v0, v1, v2, n0, n1, n2):
 
 
 @njit(cache=True, inline="always")
+def _repoint(neighbors, x, old, new):
+    """Triangle ``x`` (none if negative) borders ``new`` where it bordered ``old``."""
+    if x >= 0:
+        for j in range(3):
+            if neighbors[x, j] == old:
+                neighbors[x, j] = new
+
+
+@njit(cache=True, inline="always")
 def _incircle_at(pos, a, b, c, d):
     """:func:`incircle` of the centres ``a, b, c, d``."""
     return incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1], pos[d, 0], pos[d, 1])
@@ -297,14 +306,8 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
         n_db = neighbors[u, (lu + 2) % 3]  # across d-b, opposite a in u
         _set_triangle(triangles, neighbors, t, c, a, d, n_ad, u, n_ca)
         _set_triangle(triangles, neighbors, u, d, b, c, n_bc, t, n_db)
-        if n_ad >= 0:  # a-d now borders t
-            for j in range(3):
-                if neighbors[n_ad, j] == u:
-                    neighbors[n_ad, j] = t
-        if n_bc >= 0:  # b-c now borders u
-            for j in range(3):
-                if neighbors[n_bc, j] == t:
-                    neighbors[n_bc, j] = u
+        _repoint(neighbors, n_ad, u, t)  # a-d now borders t
+        _repoint(neighbors, n_bc, t, u)  # b-c now borders u
         for s2 in (3 * t, 3 * t + 2, 3 * u, 3 * u + 2):
             if not queued[s2]:
                 queued[s2] = True

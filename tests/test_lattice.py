@@ -177,7 +177,8 @@ def test_repair_follows_centres_onto_and_off_the_floor_line():
 
 
 def test_flips_decline_what_they_cannot_repair():
-    """A turned-over triangle, a concave hull and a co-circular tie go back to Qhull (-1)."""
+    """A turned-over triangle and a co-circular tie go back to Qhull (-1); hulls that change are
+    exercised by the two random-motion tests above."""
     # the circle through (0,0), (2,0), (1,1.5) has centre (1, 5/12) and radius 13/12: a fourth
     # vertex at (1,-1) lies outside it, so the diagonal is (0,0)-(2,0)
     x = np.array([0.0, 2.0, 1.0, 1.0])
