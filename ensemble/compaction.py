@@ -480,6 +480,10 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             "krylov_iterations": int(state.krylov[0]),
             "krylov_fallbacks": int(state.krylov_failed[0]),
             "trust_clips": int(state.trust_clips[0]),
+            # Coulomb walls: the largest |T| - mu N of a sticking contact over the accepted solves,
+            # and the solves past the solver's force tolerance (docs/model.md, Wall laws)
+            "max_coulomb_excess_N": float(state.coulomb_excess[0]),
+            "coulomb_violations": int(state.coulomb_violations[0]),
             "verification_resolves": int(state.verify[0]),
             "substeps": int(state.substeps[0]),
             "cutbacks": int(state.cutbacks[0]),
@@ -864,6 +868,8 @@ def _steps_frame(cfg: Config, packing: Packing, rec, dt, h0, width) -> pd.DataFr
             "residual": rec[:, S.R_RES],
             "retriangulations": rec[:, S.R_RETRI].astype(np.int64),
             "n_tension": rec[:, S.R_TENSION].astype(np.int64),
+            # Coulomb walls: how far a sticking contact was past mu N since the last row (docs/model.md)
+            "coulomb_excess_N": rec[:, S.R_EXCESS],
         }
     )
     if cfg.loading.mode == "load":  # the creep test's columns (Fig. 17a/b)

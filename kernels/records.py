@@ -305,6 +305,12 @@ class State(NamedTuple):
     krylov: np.ndarray  # conjugate-gradient iterations on a kept sparse factor so far (_newton)
     krylov_failed: np.ndarray  # conjugate-gradient solves that fell back to a factorisation
     trust_clips: np.ndarray  # Newton corrections shortened to kernels.stepper.TRUST_MOVE
+    # Coulomb walls (kernels.verification.coulomb_excess): the largest |T| - mu N of a sticking
+    # contact over the accepted solves [N], and the accepted solves in which it passed the solver's
+    # force tolerance (the contacts held after a slide that went back, or the last verification loop)
+    coulomb_excess: np.ndarray
+    coulomb_violations: np.ndarray
+    coulomb_row: np.ndarray  # the largest |T| - mu N since the last record row [N] (R_EXCESS)
 
 
 class Failure(NamedTuple):
@@ -438,6 +444,7 @@ def new_state(n: int) -> State:
         passes=i1(), rearrangements=i1(), relax_dt=f1(), far_ratio=f1(), rested=i1(),
         tightened=i1(), tether=np.zeros(n), rejected=i1(), err_rej=f1(), dt_rej=f1(),
         jumped=i1(), krylov=i1(), krylov_failed=i1(), trust_clips=i1(),
+        coulomb_excess=f1(), coulomb_violations=i1(), coulomb_row=f1(),
     )  # fmt: skip
 
 

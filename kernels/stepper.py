@@ -27,6 +27,7 @@ from kernels.sparse import ldl_factor, ldl_pcg, ldl_solve
 from kernels.verification import (
     assign_supports,
     box_bounds,
+    coulomb_excess,
     friction_loads,
     normal_force,
     push_apart_core_overlaps,
@@ -188,7 +189,8 @@ R_TENSION = 9
 R_APPLIED = 10  # load control: the applied force [N] (0 under displacement control)
 R_EVENT = 11  # load control: EVENT_* of the row
 R_LEVEL = 12  # load control: the load level (index of Loading.levels)
-R_WALLS = 13  # reaction of wall w in column R_WALLS + w, offset R_WALLS + W + w, shear R_WALLS + 2W + w
+R_EXCESS = 13  # Coulomb walls: the largest |T| - mu N of a sticking contact since the last row [N]
+R_WALLS = 14  # reaction of wall w in column R_WALLS + w, offset R_WALLS + W + w, shear R_WALLS + 2W + w
 
 
 # load control's record events (column R_EVENT)
@@ -997,8 +999,9 @@ def _seat_plate(x0, rp, walls, pw):
 
 @njit(cache=True)
 def _write_record(rec, row, step, t, nb, counts, newton, res, retries, contacts, off, walls, dim,
-                  applied, event, level):  # fmt: skip
-    """One row of the record buffer (the R_* columns)."""
+                  applied, event, level, state):  # fmt: skip
+    """One row of the record buffer (the R_* columns); the Coulomb excess since the last row
+    (``state.coulomb_row``) starts again."""
     n_walls = walls.axis.shape[0]
     rec[row, R_STEP] = step
     rec[row, R_T] = t
@@ -1013,6 +1016,8 @@ def _write_record(rec, row, step, t, nb, counts, newton, res, retries, contacts,
     rec[row, R_APPLIED] = applied
     rec[row, R_EVENT] = event
     rec[row, R_LEVEL] = level
+    rec[row, R_EXCESS] = state.coulomb_row[0]
+    state.coulomb_row[0] = 0.0
     for w in range(n_walls):
         rec[row, R_WALLS + w] = contacts.reaction[w]
         rec[row, R_WALLS + n_walls + w] = off[w]
@@ -1545,6 +1550,14 @@ def run_steps(
             if res > state.max_residual[0]:
                 state.max_residual[0] = res
             state.last_residual[0] = res
+            if friction is not None:  # Coulomb's cone at the accepted solve (passes included)
+                excess = coulomb_excess(work.g, lattice.perm, walls, contacts)
+                if excess > state.coulomb_excess[0]:
+                    state.coulomb_excess[0] = excess
+                if excess > state.coulomb_row[0]:
+                    state.coulomb_row[0] = excess
+                if excess > numerics.tol * fref:
+                    state.coulomb_violations[0] += 1
             if loading is not None and plate:  # the plate stays where the step left it
                 inc = off_new[pw] - off_old[pw]
                 walls.offset[pw] = off_new[pw]
@@ -1593,7 +1606,7 @@ def run_steps(
                 reactions(work.g, lattice.perm, contacts, u, mat.kv, walls, dt_s)
                 _count_bars(bars, nb_lattice, particles, counts)
                 _write_record(rec, loading.rows[0], step, t_new, nb_lattice, counts, it_step, res,
-                              retries, contacts, off_new, walls, dim, force, event, level)
+                              retries, contacts, off_new, walls, dim, force, event, level, state)
                 loading.rows[0] += 1
                 loading.last_t[0] = t_new
                 loading.last_off[0] = off_new[pw]
@@ -1606,7 +1619,7 @@ def run_steps(
             reactions(work.g, lattice.perm, contacts, u, mat.kv, walls, dt_s)
             _count_bars(bars, nb_lattice, particles, counts)
             _write_record(rec, rk, step, t_new, nb_lattice, counts, it_step, res, retries, contacts,
-                          off_new, walls, dim, 0.0, EVENT_NONE, 0)
+                          off_new, walls, dim, 0.0, EVENT_NONE, 0, state)
             rk += 1
         if sk < nstop and schedule.stop_t[sk] <= t_new:
             return STOP

@@ -330,6 +330,32 @@ def verify_supports(
 
 
 @njit(cache=True)
+def coulomb_excess(g, perm, walls, contacts):
+    """How far the sticking contacts of the FRICTION walls are past Coulomb's cone at a converged
+    solve: the largest ``|T| - mu N`` [N] (0 when every one holds at most ``mu N``).
+
+    The verifications make a sticking contact past ``mu N`` (plus the solver's force tolerance)
+    slide, except on the last verification loop (only crossings are acted on) and for a contact
+    held after it slid and went back within the step (:data:`MAX_FLIPS`, docs/model.md, Wall laws):
+    an accepted step may hold more than ``mu N`` there, and this says by how much.
+    """
+    sup = contacts.support
+    tan = contacts.tangent
+    dim = sup.shape[1]
+    worst = 0.0
+    for i in range(sup.shape[0]):
+        p = dim * perm[i]
+        for b in range(dim):
+            w = tan[i, b]
+            if w == NO_WALL or sup[i, b] != w or walls.law[w] != FRICTION:
+                continue
+            ex = abs(g[p + b]) - walls.mu[w] * normal_force(i, w, walls, sup, g, p)
+            if ex > worst:
+                worst = ex
+    return worst
+
+
+@njit(cache=True)
 def reactions(g, perm, contacts, u, kv, walls, dt_s):
     """Sum the wall reactions into ``contacts.reaction`` (compressive positive).
 

@@ -194,22 +194,53 @@ def test_bad_wall_values_name_the_key(key, value, match):
     assert err.value.key == key
 
 
+def test_coulomb_excess_is_how_far_a_sticking_contact_is_past_mu_n():
+    """kernels.verification.coulomb_excess on hand-set contacts: a sticking contact of a friction
+    wall counts with ``|T| - mu N`` (exact in binary: 1.5 - 0.5 x 2), a sliding one, a smooth
+    wall's and one inside the cone do not."""
+    from kernels import records as R
+    from kernels.verification import coulomb_excess
+
+    walls = R.box_walls(10.0, 10.0, 0.0, laws=(R.FRICTION, R.FRICTION, R.SMOOTH, R.SMOOTH),
+                        mu=(0.5, 0.5, 0.0, 0.0))  # fmt: skip
+    c = R.new_contacts(3, 2, 4)
+    perm = np.array([2, 0, 1])  # particle i owns rows 2 perm[i] and 2 perm[i] + 1
+    g = np.zeros(6)
+    c.support[0] = (R.LEFT, R.LEFT)  # on the left wall, sticking along y
+    c.tangent[0, 1] = R.LEFT
+    g[4], g[5] = -2.0, 1.5  # the wall pushes +x with N = 2 (reaction -g), holds T = -1.5
+    c.support[1, 0] = R.RIGHT  # on the right wall, sliding along y: its T is mu N by law
+    c.tangent[1, 1] = R.RIGHT
+    c.slip[1, 1] = 1.0
+    g[0], g[1] = 3.0, 100.0
+    c.support[2, 1] = R.FLOOR  # on the smooth floor: no tangential contact
+    g[2], g[3] = 50.0, -50.0
+    assert coulomb_excess(g, perm, walls, c) == 0.5
+    g[5] = -0.75  # inside the cone (0.75 < 1): none past it
+    assert coulomb_excess(g, perm, walls, c) == 0.0
+
+
 # --- Janssen's column (configs/janssen.toml, docs/validation.md) -------------------------------
 @pytest.fixture(scope="module")
 def janssen_column():
     """The Janssen scene at half its height (20 x 40 mm, about 70 disks), one realization each
-    with smooth and with Coulomb (mu 0.5) side walls, on the same packing."""
+    with smooth and with Coulomb (mu 0.5) side walls, on the same packing; the last step's row and
+    snapshot."""
     from ensemble.packing import pack
     from ensemble.realization import make_rng
 
     root = __import__("pathlib").Path(__file__).resolve().parents[1]
-    base = apply_overrides(load_config(root / "configs" / "janssen.toml"), {"scene.height_mm": 40.0})
+    base = apply_overrides(load_config(root / "configs" / "janssen.toml"),
+                           {"scene.height_mm": 40.0, "output.snapshots_at": [0.0, 1e-4 / 40.0]})  # fmt: skip
     packing = pack(base, make_rng(11))
     weight = particle_weights_N(base, packing.r_core_mm, packing.r_mm).sum()
     out = {}
     for side in ("smooth", "friction"):
         cfg = apply_overrides(base, {"walls.side": side})
-        out[side] = compact(cfg, packing).steps.iloc[-1]
+        res = compact(cfg, packing)
+        out[side] = res.steps.iloc[-1]
+        snaps = res.snapshots[res.snapshots.snapshot == res.snapshots.snapshot.max()]
+        out[side + " snapshot"] = (cfg, snaps)
     return out, weight
 
 
@@ -232,6 +263,40 @@ def test_janssen_column_friction_walls_carry_part_of_the_weight(janssen_column):
     assert base + shear == pytest.approx(weight, rel=1e-4)
     for side in ("left", "right"):
         assert abs(last[f"{side}_wall_shear_N"]) <= 0.5 * last[f"{side}_wall_reaction_N"] * (1 + 1e-4)
+    # and no contact of it either, past the verifications' force tolerance (1e-4 of the loads,
+    # far above round-off; a contact held after a slide that went back would show here)
+    assert 0.0 <= last.coulomb_excess_N <= 1e-4 * weight
+
+
+def test_the_columns_mean_vertical_stress_two_ways(janssen_column):
+    """benchmarks/janssen.py's mean vertical stress: the side walls' forces it reads from the
+    wall particles' balances sum to the steps' wall shear (to 1 %: the virtual wall bars and the
+    1e-4 force tolerance of each particle's balance are left out, 0.1 % here), and the static
+    moment of the column equals the Love-Weber sum over its bars (to 1e-3: the same forces summed
+    two ways, each particle in balance to the solver tolerance). Smooth walls hold nothing, so the
+    stress is the weights' moment over the box, ``sum w y / (W H)``."""
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "benchmarks"))
+    from janssen import mean_vertical_stress
+
+    for side in ("smooth", "friction"):
+        cfg, snaps = janssen_column[0][side + " snapshot"]
+        parts, bars = snaps[snaps.kind == "particle"], snaps[snaps.kind == "bar"]
+        syy, shear, love_weber = mean_vertical_stress(cfg, parts, bars)
+        last = janssen_column[0][side]
+        table = last.left_wall_shear_N + last.right_wall_shear_N
+        weight = janssen_column[1]
+        assert love_weber == pytest.approx(syy, rel=1e-3)
+        if side == "smooth":
+            # each particle's balance is good to the force tolerance (1e-4 of the force scale):
+            # summed over the ~20 wall particles, 1e-3 of the weight
+            assert abs(shear) < 1e-3 * weight and table == 0.0
+            w = particle_weights_N(cfg, parts.r_core_mm.to_numpy(), parts.r_mm.to_numpy())
+            box = cfg.scene.width_mm * (parts.y_mm + parts.r_mm).max()
+            assert syy == pytest.approx(np.sum(w * parts.y_mm.to_numpy()) / box, rel=1e-3)
+        else:
+            assert shear == pytest.approx(table, rel=1e-2)
 
 
 def test_the_piston_takes_over_a_particle_that_sticks_to_a_side_wall():

@@ -119,6 +119,12 @@ def command(
             f"factorisations, {run['krylov_iterations']} conjugate-gradient iterations on a kept factor, "
             f"{run['krylov_fallbacks']} solves refactored after compaction.krylov_iterations"
         )
+    if any(law == "friction" for law in (cfg.walls.side, cfg.walls.floor, cfg.walls.piston)):
+        click.echo(
+            f"  Coulomb walls: a sticking contact held at most {run['max_coulomb_excess_N']:.3g} N past "
+            f"mu N; {run['coulomb_violations']} accepted solves past the force tolerance (contacts "
+            f"held after a slide that went back, docs/model.md, Wall laws)"
+        )
     if "held_load_N" in run:
         held = ", ".join(
             f"{f:.4g} N: {d:.3%}" for f, d in zip(run["held_load_N"], run["held_compaction_degree"], strict=True)
