@@ -13,6 +13,9 @@ realizations at the last step:
   reaction of the two side walls, ``H`` the column's height, ``G`` its weight, ``W`` its width);
 - ``Janssen``: the share Janssen's law gives for a 2D column with that K and mu,
   ``(W / (2 mu K H)) (1 - exp(-2 mu K H / W))``;
+- ``K_stress`` and ``Janssen_stress``: the same with the column's own mean vertical stress in
+  place of ``G / (2 W)`` (:func:`mean_vertical_stress`: the walls that hold the column lower it, so
+  ``G / (2 W)`` overstates it and understates K);
 - ``mobilised``: the walls' shear over ``mu`` times their normal reactions (1 in Janssen's
   column, which slides down its walls everywhere);
 - ``balance``: ``(base + wall shear) / G - 1``.
@@ -48,11 +51,42 @@ def janssen_share(mu, k, h, w):
     return 1.0 if x == 0.0 else (1.0 - np.exp(-x)) / x
 
 
+def mean_vertical_stress(cfg, parts: pd.DataFrame, bars: pd.DataFrame) -> tuple[float, float, float]:
+    """The column's mean vertical stress [N/mm per unit depth, compressive], from one snapshot.
+
+    Static equilibrium of the whole column (div sigma + b = 0, integrated against y over the box
+    ``W x H``; the floor is at y = 0 and the top is free): ``W H <sigma_yy> = sum_k w_k y_k - sum_k
+    T_k y_k``, with ``w_k`` the weights and ``T_k`` the upward forces of the side walls on their
+    particles at heights ``y_k``. ``T_k`` is read from each wall particle's vertical balance against
+    its bars (``T_k = w_k - F_k``, ``F_k`` the bars' upward force on it). Returns the stress, the
+    walls' summed ``T_k`` (to be checked against the steps' shear columns) and the same stress by
+    the Love-Weber sum over the bars and floor contacts (Christoffersen, Mehrabadi and Nemat-Nasser
+    1981), a second route to the same number.
+    """
+    p = parts.set_index("i").sort_index()
+    x, y, rad = p.x_mm.to_numpy(), p.y_mm.to_numpy(), p.r_mm.to_numpy()
+    w = particle_weights_N(cfg, p.r_core_mm.to_numpy(), rad)
+    i, j, f = bars.i.to_numpy(int), bars.j.to_numpy(int), bars.force_N.to_numpy()  # compressive +
+    dy = y[i] - y[j]
+    d = np.hypot(x[i] - x[j], dy)
+    up = np.zeros(len(x))  # the bars' vertical force on each particle (a compressed bar pushes apart)
+    np.add.at(up, i, f * dy / d)
+    np.add.at(up, j, -f * dy / d)
+    tol = 1e-9 * rad.mean()
+    side = (x - rad <= tol) | (x + rad >= cfg.scene.width_mm - tol)
+    floor = y - rad <= tol
+    t = np.where(side & ~floor, w - up, 0.0)  # a corner particle has no tangential contact
+    area = cfg.scene.width_mm * float((y + rad).max())
+    love_weber = (np.sum(f * dy * dy / d) + np.sum(np.where(floor, w - up, 0.0) * rad)) / area
+    return (float(np.sum(w * y) - np.sum(t * y)) / area, float(t.sum()), float(love_weber))
+
+
 def measure(out: Path, cfg) -> pd.DataFrame:
     runs = pd.read_parquet(out / "runs.parquet").set_index("realization")
     steps = pd.read_parquet(out / "steps.parquet")
     snaps = pd.read_parquet(out / "snapshots.parquet")
-    parts = snaps[(snaps.kind == "particle") & (snaps.snapshot == snaps.snapshot.max())]
+    end = snaps[snaps.snapshot == snaps.snapshot.max()]
+    parts = end[end.kind == "particle"]
     w = cfg.scene.width_mm
     mu = cfg.walls.side_friction if cfg.walls.side == "friction" else (
         0.0 if cfg.walls.side == "smooth" else np.inf)  # fmt: skip
@@ -69,9 +103,13 @@ def measure(out: Path, cfg) -> pd.DataFrame:
         shear = last.left_wall_shear_N + last.right_wall_shear_N
         base = last.base_reaction_N - last.top_reaction_N
         k = 2.0 * w * n / (h * g)
+        bars = end[(end.kind == "bar") & (end.realization == r)]
+        syy, _, _ = mean_vertical_stress(cfg, p, bars)
+        k_stress = n / h / syy
         rows.append({
             "realization": r, "status": "ok", "base_share": base / g, "K": k,
-            "janssen": janssen_share(mu, k, h, w),
+            "janssen": janssen_share(mu, k, h, w), "K_stress": k_stress,
+            "janssen_stress": janssen_share(mu, k_stress, h, w),
             "mobilised": shear / (2.0 * mu * n) if 0.0 < mu < np.inf else np.nan,
             "balance": (base + shear) / g - 1.0,
         })  # fmt: skip
@@ -87,7 +125,9 @@ def main() -> None:
     base = load_config(CONFIG)
     table = []
     for name, law, mu in LAWS:
-        over = {"walls.side": law, "ensemble.realizations": args.realizations}
+        over = {"walls.side": law, "ensemble.realizations": args.realizations,
+                # a snapshot at the last step, which measure() reads (the config's own, 1.25e-6)
+                "output.snapshots_at": [0.0, base.compaction.displacement_mm / base.scene.height_mm]}  # fmt: skip
         if law == "friction":
             over["walls.side_friction"] = mu
         cfg = apply_overrides(base, over)
@@ -96,7 +136,7 @@ def main() -> None:
         m = measure(out, cfg)
         ok = m[m.status == "ok"]
         row = {"walls": name, "ok": f"{len(ok)}/{len(m)}"}
-        for col in ("base_share", "janssen", "K", "mobilised", "balance"):
+        for col in ("base_share", "janssen", "K", "janssen_stress", "K_stress", "mobilised", "balance"):
             v = ok[col].to_numpy(dtype=float)
             row[col] = v.mean()
             row[col + "_se"] = v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else np.nan
