@@ -357,8 +357,8 @@ def test_nojit_kernels_run_as_plain_python():
 def test_jit_disabled_subset():
     """The column scenes again with the kernels as plain Python, so coverage sees their lines."""
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    cmd = [sys.executable, "-m", "pytest", "-q", "tests/test_twin.py", "-k", JIT_SUBSET,
-           "-p", "no:cacheprovider"]
+    cmd = [sys.executable, "-m", "pytest", "-q", "-n", "0", "tests/test_twin.py", "-k", JIT_SUBSET,
+           "-p", "no:cacheprovider"]  # -n 0: in the subprocess itself (no workers of its own)
     t0 = time.perf_counter()
     out = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     elapsed = time.perf_counter() - t0
