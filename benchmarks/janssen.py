@@ -159,7 +159,9 @@ def plot(t: pd.DataFrame) -> None:
     ax.errorbar(mus, fric.base_share, yerr=fric.base_share_se, fmt="o-", capsize=3,
                 label="model, Coulomb side walls (mean ± SE)")  # fmt: skip
     ax.errorbar(mus, fric.janssen, yerr=fric.janssen_se, fmt="s--", capsize=3,
-                label="Janssen (1895) with the measured K")  # fmt: skip
+                label="Janssen (1895), K over G / (2 W)")  # fmt: skip
+    ax.errorbar(mus, fric.janssen_stress, yerr=fric.janssen_stress_se, fmt="^:", capsize=3,
+                label="Janssen (1895), K over the column's own stress")  # fmt: skip
     for name, style in (("smooth", ":"), ("fixed", "-.")):
         row = t[t.walls == name].iloc[0]
         ax.axhline(row.base_share, ls=style, color="grey", label=f"model, {name} side walls")
@@ -167,7 +169,7 @@ def plot(t: pd.DataFrame) -> None:
     ax.set_ylabel("base load / weight")
     ax.set_ylim(0.0, 1.05)
     ax.set_title("Column 20 x 80 mm under its own weight (configs/janssen.toml)")
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="best")
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(FIGURE, dpi=120)
     print(f"figure: {FIGURE.relative_to(ROOT)}")
