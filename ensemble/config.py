@@ -498,7 +498,10 @@ def validate(cfg: Config) -> Config:
         if not c.dt_max_s >= c.dt_s:
             raise ConfigError(
                 "compaction.dt_max_s", c.dt_max_s,
-                f"must be at least compaction.dt_s ({c.dt_s:g}), the first step of the adaptive control",
+                f"must be at least compaction.dt_s ({c.dt_s:g}), the first step of the adaptive "
+                f"control (dt_max_s defaults to {CompactionConfig.dt_max_s:g}): set "
+                f"compaction.dt_max_s to {c.dt_s:g} or more, or compaction.dt_s to "
+                f"{c.dt_max_s:g} or less",
             )  # fmt: skip
         if driven and c.velocity_mm_s * c.dt_max_s > MAX_STEP_RADIUS * rmin:
             raise ConfigError(
