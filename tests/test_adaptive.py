@@ -110,3 +110,15 @@ def test_check_tells_the_adaptive_step_range():
     assert res.exit_code == 0, res.output
     assert "adaptive steps from dt 0.002 s up to 0.02 s (tolerance 0.001)" in res.output
     assert "at least 10 steps (100 at dt)" in res.output  # 6 mm / (30 mm/s x 2e-3 s) at dt_s
+
+
+def test_adaptive_steps_above_the_default_dt_max_say_what_to_set():
+    """Adaptive steps on the smoke scene (dt_s 2e-3, above dt_max_s's default 1e-3) exit 2 with
+    the key, its default and both ways out; the first of them then validates."""
+    res = CliRunner().invoke(main, ["check", str(SMOKE), "--set", "compaction.adaptive=true"])
+    assert res.exit_code == 2, res.output
+    assert "compaction.dt_max_s = 0.001" in res.output and "defaults to 0.001" in res.output
+    assert "set compaction.dt_max_s to 0.002 or more, or compaction.dt_s to 0.001 or less" in res.output
+    res = CliRunner().invoke(main, ["check", str(SMOKE), "--set", "compaction.adaptive=true",
+                                    "--set", "compaction.dt_max_s=0.002"])  # fmt: skip
+    assert res.exit_code == 0, res.output
