@@ -10,11 +10,13 @@ import click
 
 import ensemble
 from ensemble.cli.options import config_argument, fail, load, set_option
+from ensemble.compaction import wall_laws
 from ensemble.config import config_hash, config_to_toml
 from ensemble.io import atomic_write_text, write_table
 from ensemble.realization import simulate_realization
 from ensemble.runner import FAILURES_FILE, realization_seed
 from ensemble.tables import RUNS_COLUMNS
+from kernels.records import FRICTION
 
 
 @click.command("simulate")
@@ -119,7 +121,7 @@ def command(
             f"factorisations, {run['krylov_iterations']} conjugate-gradient iterations on a kept factor, "
             f"{run['krylov_fallbacks']} solves refactored after compaction.krylov_iterations"
         )
-    if any(law == "friction" for law in (cfg.walls.side, cfg.walls.floor, cfg.walls.piston)):
+    if FRICTION in wall_laws(cfg)[0]:  # the walls the kernels ran as Coulomb's (mu > 0)
         click.echo(
             f"  Coulomb walls: a sticking contact held at most {run['max_coulomb_excess_N']:.3g} N past "
             f"mu N; {run['coulomb_violations']} accepted solves past the force tolerance (contacts "
