@@ -129,7 +129,9 @@ class Contacts(NamedTuple):
     """
 
     support: np.ndarray  # (n, D) int64: the wall holding axis a of particle i, or NO_WALL
-    prescribed: np.ndarray  # (n, D) float64: the step's increment of a supported axis [mm]
+    # (n, D) float64: the step's increment of a supported axis [mm]; on a sliding tangential axis,
+    # the increment at which it began to slide (where it sticks again if it goes back)
+    prescribed: np.ndarray
     tangent: np.ndarray  # (n, D) int64: the wall whose tangential law acts on axis a, or NO_WALL
     slip: np.ndarray  # (n, D) float64: 0 sticking, +1 / -1 sliding along +a / -a
     virtual: np.ndarray  # (n, D) int64: the wall of a virtual wall bar on axis a, or NO_WALL

@@ -134,12 +134,13 @@ def normal_force(i, w, walls, sup, g, p):
 
 @njit(cache=True, inline="always")
 def _subtract_slide(target, k, i, b, w, walls, contacts, g, p, u, dt_s):
-    """Subtract the force ``slip mu N + c u / dt_s`` of the sliding contact of particle ``i`` with
-    wall ``w`` along axis ``b`` from ``target[k]``: Coulomb's part first, then the slide drag's
-    (the regularised slide of docs/model.md, Wall laws), in the order both callers round in."""
+    """Subtract the force ``slip mu N + c u / dt_s`` (``u`` the slide's increment) of the sliding
+    contact of particle ``i`` with wall ``w`` along axis ``b`` from ``target[k]``: Coulomb's part
+    first, then the slide drag's (the regularised slide of docs/model.md, Wall laws), in the order
+    both callers round in."""
     target[k] -= contacts.slip[i, b] * walls.mu[w] * normal_force(i, w, walls, contacts.support, g, p)
-    if walls.drag[w] > 0.0:
-        target[k] -= walls.drag[w] / dt_s * u[i, b]
+    if walls.drag[w] > 0.0:  # the slide's increment: from where it began (contacts.prescribed)
+        target[k] -= walls.drag[w] / dt_s * (u[i, b] - contacts.prescribed[i, b])
 
 
 @njit(cache=True)
@@ -149,7 +150,8 @@ def friction_loads(g, perm, walls, contacts, u, dt_s):
     ``N`` is the normal reaction of the same contact in the same iterate, so a Newton solve meets
     ``|T| = mu N + c |v|`` at convergence (kernels.stepper._newton adds the coupling to the
     tangent). ``c`` is the wall's slide drag ``walls.drag`` [N s/mm] and ``u / dt_s`` the slide's
-    speed over the step: the regularised slide of docs/model.md (Wall laws), 0 for Coulomb alone.
+    speed over the step (``u`` from where it began to slide, ``contacts.prescribed``): the
+    regularised slide of docs/model.md (Wall laws), 0 for Coulomb alone.
     """
     sup = contacts.support
     tan = contacts.tangent
@@ -250,7 +252,12 @@ def verify_supports(
     Coulomb's law is verified on each tangential contact of a friction wall: a sticking axis whose
     holding force ``|T|`` passes ``mu N`` (plus ``ftol``) slides, in the direction of the force that
     the hold resisted; a sliding axis that moved back against its sliding direction (by more than
-    ``ctol``) sticks. On the last loop (``allow_release`` false) only crossings are acted on.
+    ``ctol``) from where it began to slide sticks there. That place is the axis's ``prescribed``
+    increment, which a slide leaves as the hold had it: 0 for a contact of the step's start, the
+    increment where it was caught for one caught in the step (measured from the step's start
+    instead, a caught contact that slid on from its catch read as gone back, and stuck at the step's
+    start, up to 25 x ``mu N`` past the cone on the smoke scene). On the last loop
+    (``allow_release`` false) only crossings are acted on.
     Returns the number of changes (0: accepted).
     """
     sup = contacts.support
@@ -291,9 +298,11 @@ def verify_supports(
                         slip[i, b] = -1.0 if t > 0.0 else 1.0
                         contacts.flips[i, b] += 1
                         changes += 1
-                elif slip[i, b] * u[i, b] < -ctol:  # sliding, but it went back: it sticks
+                elif slip[i, b] * (u[i, b] - pre[i, b]) < -ctol:
+                    # sliding, but it went back from where it began to slide (``pre`` kept that
+                    # increment: 0 for a contact of the step's start, the catch for one caught in
+                    # the step): it sticks there
                     sup[i, b] = w
-                    pre[i, b] = 0.0
                     slip[i, b] = 0.0
                     contacts.flips[i, b] += 1
                     changes += 1

@@ -220,6 +220,39 @@ def test_coulomb_excess_is_how_far_a_sticking_contact_is_past_mu_n():
     assert coulomb_excess(g, perm, walls, c) == 0.0
 
 
+def test_a_sliding_contact_goes_back_from_where_it_began_to_slide_not_from_the_steps_start():
+    """kernels.verification.verify_supports on a hand-set contact caught within the step at
+    ``y`` increment -0.03 mm (its ``prescribed``) and sliding up (+y) from there. Moved on to
+    -0.029 it has slid +0.001 from its catch and slides on, though it is still below where the step
+    began (the first reading of the rule, from the step's start, stuck it there: 25 x mu N past the
+    cone on the smoke scene). Moved to -0.031 it went back by 0.001 and sticks, where it began to
+    slide. The distances are far from ``ctol`` (1e-9), and the forces inside the cone (T 0.1 against
+    mu N = 0.5), so no other rule acts."""
+    from kernels import records as R
+    from kernels.verification import verify_supports
+
+    walls = R.box_walls(10.0, 10.0, 0.0, laws=(R.FRICTION, R.SMOOTH, R.SMOOTH, R.SMOOTH),
+                        mu=(0.5, 0.0, 0.0, 0.0))  # fmt: skip
+    x0 = np.array([[1.0, 5.0]])  # on the left wall (radius 1), far from the others
+    rp = np.array([1.0])
+    off = walls.offset.copy()
+    perm = np.array([0])
+    g = np.array([-1.0, 0.1])  # the wall pushes +x with N = 1; T = 0.1 along the slide
+    for moved, changes, pre in ((-0.029, 0, -0.03), (-0.031, 1, -0.03)):
+        c = R.new_contacts(1, 2, 4)
+        c.support[0, 0] = R.LEFT
+        c.tangent[0, 1] = R.LEFT
+        c.slip[0, 1] = 1.0
+        c.prescribed[0, 1] = -0.03  # caught here in this step
+        u = np.array([[0.0, moved]])
+        n = verify_supports(x0, u, rp, walls, off, 0.0, g, perm, 0.0, 1e-9, 1e-9, True, c, 0.0,
+                            0.0, R.wall_friction(walls))  # fmt: skip
+        assert n == changes
+        assert c.prescribed[0, 1] == pre  # sticking again holds it where it began to slide
+        assert c.support[0, 1] == (R.LEFT if changes else R.NO_WALL)
+        assert c.slip[0, 1] == (0.0 if changes else 1.0)
+
+
 # --- Janssen's column (configs/janssen.toml, docs/validation.md) -------------------------------
 @pytest.fixture(scope="module")
 def janssen_column():
