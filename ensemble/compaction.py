@@ -392,6 +392,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         min_substep_ratio=float(c.min_substep_ratio),
         min_bracing=float(c.min_bracing),
         krylov_max=int(c.krylov_iterations),
+        cone_reversal=cfg.walls.slide_reversal == "cone",
     )
     walls = R.box_walls(width, h0, dz, *wall_laws(cfg))
     friction = R.wall_friction(walls)  # None: run_steps compiled without the sliding contacts

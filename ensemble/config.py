@@ -155,6 +155,8 @@ class CompactionConfig:
 
 # the contact laws a wall may follow along its plane (kernels.records.WALL_LAWS)
 WALL_LAW_NAMES = ("smooth", "fixed", "friction")
+# what a Coulomb contact does when its slide goes back within a step (docs/model.md, Wall laws)
+SLIDE_REVERSALS = ("hold", "cone")
 
 
 @dataclass(frozen=True)
@@ -164,7 +166,10 @@ class WallsConfig:
     ``smooth``: a roller (the normal only; today's default); ``fixed``: a touching node is held in
     every direction while it touches; ``friction``: Coulomb with the coefficient ``*_friction``,
     and on a sliding contact the viscous drag ``slide_drag_N_s_per_mm`` times its speed (the
-    regularised slide; 0: Coulomb's law alone).
+    regularised slide; 0: Coulomb's law alone). ``slide_reversal``: a Coulomb contact that slid,
+    went back, stuck and is past ``mu N`` again is ``"hold"``: held for the rest of the step (past
+    the cone by what the hold takes), or ``"cone"``: let slide to the step's end (its force stays
+    ``mu N``, and it may move back against its slide by a little).
     """
 
     side: str = "smooth"
@@ -174,6 +179,7 @@ class WallsConfig:
     floor_friction: float = 0.0
     piston_friction: float = 0.0
     slide_drag_N_s_per_mm: float = 0.0
+    slide_reversal: str = "hold"
 
 
 # how the piston is driven (docs/model.md, Load control)
@@ -315,6 +321,7 @@ _OMITTED_AT_DEFAULT = {
     ("walls", "floor_friction"): 0.0,
     ("walls", "piston_friction"): 0.0,
     ("walls", "slide_drag_N_s_per_mm"): 0.0,
+    ("walls", "slide_reversal"): "hold",
     # displacement control is the loading of every run before load control
     ("loading", "mode"): "displacement",
     ("loading", "loads_N"): (),
@@ -532,6 +539,9 @@ def validate(cfg: Config) -> Config:
         law = getattr(w, surface)
         if law not in WALL_LAW_NAMES:
             raise ConfigError(f"walls.{surface}", law, f"must be one of {', '.join(map(repr, WALL_LAW_NAMES))}")
+    if w.slide_reversal not in SLIDE_REVERSALS:
+        raise ConfigError("walls.slide_reversal", w.slide_reversal,
+                          f"must be one of {', '.join(map(repr, SLIDE_REVERSALS))}")  # fmt: skip
     _validate_loading(cfg)
     o = cfg.output
     for i, x in enumerate(o.snapshots_at):

@@ -83,6 +83,9 @@ class Numerics(NamedTuple):
     min_substep_ratio: float  # cut-back floor: the smallest sub-step over the step
     min_bracing: float  # kernels.lattice.brace_bars (0: none)
     krylov_max: int  # conjugate-gradient iterations on a kept sparse factor (kernels.stepper; 0: none)
+    # a Coulomb contact that slid, went back, stuck and is past mu N again slides to the step's end
+    # (walls.slide_reversal = "cone") instead of staying held (kernels.verification.MAX_FLIPS)
+    cone_reversal: bool = False
 
 
 class Walls(NamedTuple):

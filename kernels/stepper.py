@@ -1316,7 +1316,7 @@ def run_steps(
                 changes = verify_supports(
                     x0, u, rp, walls, off_new, t_new, work.g, lattice.perm, materials.wall_strength,
                     numerics.tol * fref, ctol, vl < numerics.max_verify, contacts, hold_ticks,
-                    HOLD_SHARE * fref, friction,
+                    HOLD_SHARE * fref, friction, numerics.cone_reversal,
                 )
                 if changes == 0:
                     break

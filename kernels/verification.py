@@ -230,7 +230,7 @@ MAX_FLIPS = 2
 @njit(cache=True)
 def verify_supports(
     x0, u, rp, walls, off_new, t_new, g, perm, strength, ftol, ctol, allow_release, contacts,
-    hold_ticks, hold_ftol, friction,
+    hold_ticks, hold_ftol, friction, cone,
 ):  # fmt: skip
     """Fig. 7a/b: release tensile supports, add supports where a particle crossed a wall.
 
@@ -290,7 +290,8 @@ def verify_supports(
                 if w == NO_WALL or walls.law[w] != FRICTION:
                     continue
                 if sup[i, b] == w:  # sticking: the hold's force T against mu N
-                    if contacts.flips[i, b] >= MAX_FLIPS:
+                    f = contacts.flips[i, b]
+                    if f >= MAX_FLIPS and not (cone and f == MAX_FLIPS):
                         continue  # it slid and went back in this step: it stays held
                     t = -g[p + b]
                     if abs(t) > walls.mu[w] * normal_force(i, w, walls, sup, g, p) + ftol:
@@ -298,7 +299,7 @@ def verify_supports(
                         slip[i, b] = -1.0 if t > 0.0 else 1.0
                         contacts.flips[i, b] += 1
                         changes += 1
-                elif slip[i, b] * (u[i, b] - pre[i, b]) < -ctol:
+                elif slip[i, b] * (u[i, b] - pre[i, b]) < -ctol and not (cone and contacts.flips[i, b] > MAX_FLIPS):
                     # sliding, but it went back from where it began to slide (``pre`` kept that
                     # increment: 0 for a contact of the step's start, the catch for one caught in
                     # the step): it sticks there

@@ -246,11 +246,51 @@ def test_a_sliding_contact_goes_back_from_where_it_began_to_slide_not_from_the_s
         c.prescribed[0, 1] = -0.03  # caught here in this step
         u = np.array([[0.0, moved]])
         n = verify_supports(x0, u, rp, walls, off, 0.0, g, perm, 0.0, 1e-9, 1e-9, True, c, 0.0,
-                            0.0, R.wall_friction(walls))  # fmt: skip
+                            0.0, R.wall_friction(walls), False)  # fmt: skip
         assert n == changes
         assert c.prescribed[0, 1] == pre  # sticking again holds it where it began to slide
         assert c.support[0, 1] == (R.LEFT if changes else R.NO_WALL)
         assert c.slip[0, 1] == (0.0 if changes else 1.0)
+
+
+@pytest.mark.parametrize("cone", [False, True])
+def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(cone):
+    """walls.slide_reversal on hand-set contacts (kernels.verification.verify_supports): a contact
+    that slid, went back and stuck (``flips`` = MAX_FLIPS) and is past mu N again (T 2 against
+    mu N = 0.5) stays held under "hold"; under "cone" it slides once more, and a contact sliding
+    after that (``flips`` = MAX_FLIPS + 1) that goes back slides on (under "hold" it sticks)."""
+    from kernels import records as R
+    from kernels.verification import MAX_FLIPS, verify_supports
+
+    walls = R.box_walls(10.0, 10.0, 0.0, laws=(R.FRICTION, R.SMOOTH, R.SMOOTH, R.SMOOTH),
+                        mu=(0.5, 0.0, 0.0, 0.0))  # fmt: skip
+    x0, rp, perm = np.array([[1.0, 5.0]]), np.array([1.0]), np.array([0])
+    g = np.array([-1.0, 2.0])  # N = 1 from the left wall; the hold pushes -y with 2 > mu N
+
+    def verify(c, u):
+        return verify_supports(x0, u, rp, walls, walls.offset, 0.0, g, perm, 0.0, 1e-9, 1e-9, True,
+                               c, 0.0, 0.0, R.wall_friction(walls), cone)  # fmt: skip
+
+    held = R.new_contacts(1, 2, 4)
+    held.support[0] = (R.LEFT, R.LEFT)
+    held.tangent[0, 1] = R.LEFT
+    held.flips[0, 1] = MAX_FLIPS
+    assert verify(held, np.zeros((1, 2))) == (1 if cone else 0)
+    assert held.support[0, 1] == (R.NO_WALL if cone else R.LEFT)
+    assert held.slip[0, 1] == (1.0 if cone else 0.0)  # it slides up, against the hold's push
+    back = R.new_contacts(1, 2, 4)
+    back.support[0, 0] = R.LEFT
+    back.tangent[0, 1] = R.LEFT
+    back.slip[0, 1] = 1.0
+    back.flips[0, 1] = MAX_FLIPS + 1
+    assert verify(back, np.array([[0.0, -1e-3]])) == (0 if cone else 1)  # went back by 1e-3 mm
+    assert back.support[0, 1] == (R.NO_WALL if cone else R.LEFT)
+
+
+def test_slide_reversal_must_be_hold_or_cone():
+    cfg = make_cfg()
+    with pytest.raises(ConfigError, match="walls.slide_reversal"):
+        apply_overrides(cfg, {"walls.slide_reversal": "slip"})
 
 
 # --- Janssen's column (configs/janssen.toml, docs/validation.md) -------------------------------
@@ -352,7 +392,7 @@ def test_the_piston_takes_over_a_particle_that_sticks_to_a_side_wall():
     g = np.zeros(2)
     changes = verify_supports(x0, u, np.array([r]), walls, off_new, 1.0, g, np.array([0]), 0.0,
                               1e-12, 1e-9, False, contacts, 25.0, 1e-12,
-                              R.wall_friction(walls))  # fmt: skip
+                              R.wall_friction(walls), False)  # fmt: skip
     assert changes == 1
     assert contacts.support[0, 1] == 3 and contacts.tangent[0, 1] == R.NO_WALL
     assert contacts.slip[0, 1] == 0.0 and contacts.support[0, 0] == 0  # still on the side wall
@@ -386,7 +426,7 @@ def test_a_particle_caught_again_after_a_release_is_a_roller_until_the_step_ends
 
     def verify(contacts, g, u):
         return verify_supports(x0, u, rp, walls, off_new, 1.0, g, perm, 0.0, 1e-9, 1e-9, True,
-                               contacts, 25.0, 1e-9, R.wall_friction(walls))  # fmt: skip
+                               contacts, 25.0, 1e-9, R.wall_friction(walls), False)  # fmt: skip
 
     assert verify(contacts, g, u) == 1  # released, with its hold along the floor
     assert (contacts.support[0] == R.NO_WALL).all() and contacts.tangent[0, 0] == R.NO_WALL
