@@ -365,11 +365,16 @@ def test_predicted_start_gives_the_cold_result(r1, r2, f, kind, rel, sign):
     got = c.binder_contact_predicted(d, r1, r2, d_p, lc_p, d_prev, w_prev, dw_prev)
     assert all(np.isfinite(got[:2])) and np.isfinite(got[4])
     _assert_same(got[:4], ref, d, r1, r2)
-    e = 1e-4 * min(rs - d, d - lo)  # well inside the lens regime
+    # well inside the lens regime: 1e-4 of the overlap, and at most 1e-6 of the radii's sum
+    e = min(1e-4 * min(rs - d, d - lo), 1e-6 * rs)
     if got[3] > 0.0 and e > 0.0:
-        # central difference at 1e-4 of the overlap (w varies on that scale): truncation ~1e-8
-        # and rounding ~1e-12 / 1e-4 of the slope; 1e-5 relative (or of w / overlap), unless the
-        # cap flag differs across the stencil (a kink in w at the cap onset)
+        # central difference: w varies on the scale of the overlap, or faster (r1 = r2 = 1 at an
+        # overlap of 0.43: the one-sided slopes differ by 0.6 % across 1e-4 of it, and the central
+        # difference there is 2e-5 off the analytic slope, which the differences at 1e-5, 1e-6 and
+        # 1e-7 of it approach as e^2). At e = 1e-6 rs the truncation there is 4e-8 of the slope
+        # and the rounding ~1e-16 rs / e about 1e-10 (at the smallest overlaps, where e is 1e-4 of
+        # the overlap, both stay under 1e-5); 1e-5 relative (or of w / overlap), unless the cap
+        # flag differs across the stencil (a kink in w at the cap onset)
         w_p = c.binder_contact_warm(d + e, r1, r2, d_p, lc_p, -1.0)
         w_m = c.binder_contact_warm(d - e, r1, r2, d_p, lc_p, -1.0)
         if w_p[2] == w_m[2] == got[2] and w_p[3] > 0.0 and w_m[3] > 0.0:
