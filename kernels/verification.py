@@ -256,8 +256,11 @@ def verify_supports(
     increment, which a slide leaves as the hold had it: 0 for a contact of the step's start, the
     increment where it was caught for one caught in the step (measured from the step's start
     instead, a caught contact that slid on from its catch read as gone back, and stuck at the step's
-    start, up to 25 x ``mu N`` past the cone on the smoke scene). On the last loop
-    (``allow_release`` false) only crossings are acted on.
+    start, up to 25 x ``mu N`` past the cone on the smoke scene). A contact that slid and went
+    back stays held for the rest of the step (:data:`MAX_FLIPS`); with ``cone``
+    (``walls.slide_reversal = "cone"``) one held so that is past ``mu N`` again slides once more,
+    and then to the step's end even if it goes back. On the last loop (``allow_release`` false)
+    only crossings are acted on.
     Returns the number of changes (0: accepted).
     """
     sup = contacts.support
