@@ -302,10 +302,12 @@ def verify_supports(
                         slip[i, b] = -1.0 if t > 0.0 else 1.0
                         contacts.flips[i, b] += 1
                         changes += 1
-                elif slip[i, b] * (u[i, b] - pre[i, b]) < -ctol and not (cone and contacts.flips[i, b] > MAX_FLIPS):
+                elif slip[i, b] * (u[i, b] - pre[i, b]) < -ctol and not (cone and contacts.flips[i, b] >= MAX_FLIPS):
                     # sliding, but it went back from where it began to slide (``pre`` kept that
                     # increment: 0 for a contact of the step's start, the catch for one caught in
-                    # the step): it sticks there
+                    # the step): it sticks there. Under ``cone``, a slide after two changes in the
+                    # step (stick-slide-stick, or slide-stick for one that began the step sliding)
+                    # slides on.
                     sup[i, b] = w
                     slip[i, b] = 0.0
                     contacts.flips[i, b] += 1

@@ -258,7 +258,9 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
     """walls.slide_reversal on hand-set contacts (kernels.verification.verify_supports): a contact
     that slid, went back and stuck (``flips`` = MAX_FLIPS) and is past mu N again (T 2 against
     mu N = 0.5) stays held under "hold"; under "cone" it slides once more, and a contact sliding
-    after that (``flips`` = MAX_FLIPS + 1) that goes back slides on (under "hold" it sticks)."""
+    after that (``flips`` = MAX_FLIPS + 1) that goes back slides on (under "hold" it sticks). So
+    does one that began the step sliding, went back, stuck and slid again (``flips`` =
+    MAX_FLIPS)."""
     from kernels import records as R
     from kernels.verification import MAX_FLIPS, verify_supports
 
@@ -282,9 +284,12 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
     back.support[0, 0] = R.LEFT
     back.tangent[0, 1] = R.LEFT
     back.slip[0, 1] = 1.0
-    back.flips[0, 1] = MAX_FLIPS + 1
-    assert verify(back, np.array([[0.0, -1e-3]])) == (0 if cone else 1)  # went back by 1e-3 mm
-    assert back.support[0, 1] == (R.NO_WALL if cone else R.LEFT)
+    for flips in (MAX_FLIPS + 1, MAX_FLIPS):
+        back.support[0, 1] = R.NO_WALL
+        back.slip[0, 1] = 1.0
+        back.flips[0, 1] = flips
+        assert verify(back, np.array([[0.0, -1e-3]])) == (0 if cone else 1)  # went back 1e-3 mm
+        assert back.support[0, 1] == (R.NO_WALL if cone else R.LEFT)
 
 
 def test_slide_reversal_must_be_hold_or_cone():
