@@ -283,7 +283,6 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
     back = R.new_contacts(1, 2, 4)
     back.support[0, 0] = R.LEFT
     back.tangent[0, 1] = R.LEFT
-    back.slip[0, 1] = 1.0
     for flips in (MAX_FLIPS + 1, MAX_FLIPS):
         back.support[0, 1] = R.NO_WALL
         back.slip[0, 1] = 1.0
