@@ -485,6 +485,9 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             # and the solves past the solver's force tolerance (docs/model.md, Wall laws)
             "max_coulomb_excess_N": float(state.coulomb_excess[0]),
             "coulomb_violations": int(state.coulomb_violations[0]),
+            # and the largest motion back against a slide that an accepted solve kept [mm]
+            # ("cone" lets a contact slide on after two changes in a step; docs/model.md, Wall laws)
+            "max_coulomb_backslide_mm": float(state.coulomb_backslide[0]),
             "verification_resolves": int(state.verify[0]),
             "substeps": int(state.substeps[0]),
             "cutbacks": int(state.cutbacks[0]),

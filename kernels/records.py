@@ -316,6 +316,9 @@ class State(NamedTuple):
     coulomb_excess: np.ndarray
     coulomb_violations: np.ndarray
     coulomb_row: np.ndarray  # the largest |T| - mu N since the last record row [N] (R_EXCESS)
+    # the largest motion back against its slide of a sliding contact at an accepted solve [mm]
+    # (kernels.verification.coulomb_backslide: at most the crossing tolerance unless "cone")
+    coulomb_backslide: np.ndarray
 
 
 class Failure(NamedTuple):
@@ -449,7 +452,7 @@ def new_state(n: int) -> State:
         passes=i1(), rearrangements=i1(), relax_dt=f1(), far_ratio=f1(), rested=i1(),
         tightened=i1(), tether=np.zeros(n), rejected=i1(), err_rej=f1(), dt_rej=f1(),
         jumped=i1(), krylov=i1(), krylov_failed=i1(), trust_clips=i1(),
-        coulomb_excess=f1(), coulomb_violations=i1(), coulomb_row=f1(),
+        coulomb_excess=f1(), coulomb_violations=i1(), coulomb_row=f1(), coulomb_backslide=f1(),
     )  # fmt: skip
 
 

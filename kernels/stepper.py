@@ -27,6 +27,7 @@ from kernels.sparse import ldl_factor, ldl_pcg, ldl_solve
 from kernels.verification import (
     assign_supports,
     box_bounds,
+    coulomb_backslide,
     coulomb_excess,
     friction_loads,
     normal_force,
@@ -1558,6 +1559,9 @@ def run_steps(
                     state.coulomb_row[0] = excess
                 if excess > numerics.tol * fref:
                     state.coulomb_violations[0] += 1
+                back = coulomb_backslide(u, walls, contacts)
+                if back > state.coulomb_backslide[0]:
+                    state.coulomb_backslide[0] = back
             if loading is not None and plate:  # the plate stays where the step left it
                 inc = off_new[pw] - off_old[pw]
                 walls.offset[pw] = off_new[pw]

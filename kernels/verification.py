@@ -371,6 +371,35 @@ def coulomb_excess(g, perm, walls, contacts):
 
 
 @njit(cache=True)
+def coulomb_backslide(u, walls, contacts):
+    """How far the sliding contacts of the FRICTION walls moved back against their sliding
+    direction at a converged solve: the largest ``-slip (u - prescribed)`` [mm] (0 when every one
+    moved with its slide or not at all).
+
+    The verifications make a sliding contact that went back by more than the crossing tolerance
+    stick where its slide began, except under ``walls.slide_reversal = "cone"`` for a contact
+    that already changed twice in the step (:data:`MAX_FLIPS`): it slides on to the step's end with
+    its force at ``mu N``, and an accepted step may carry it back against that force. This says by
+    how much (docs/model.md, Wall laws). ``u`` is the step's increment, as in :func:`verify_supports`.
+    """
+    sup = contacts.support
+    tan = contacts.tangent
+    slip = contacts.slip
+    pre = contacts.prescribed
+    dim = sup.shape[1]
+    worst = 0.0
+    for i in range(sup.shape[0]):
+        for b in range(dim):
+            w = tan[i, b]
+            if w == NO_WALL or sup[i, b] == w or walls.law[w] != FRICTION or slip[i, b] == 0.0:
+                continue
+            back = -slip[i, b] * (u[i, b] - pre[i, b])
+            if back > worst:
+                worst = back
+    return worst
+
+
+@njit(cache=True)
 def reactions(g, perm, contacts, u, kv, walls, dt_s):
     """Sum the wall reactions into ``contacts.reaction`` (compressive positive).
 

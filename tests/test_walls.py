@@ -260,9 +260,9 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
     mu N = 0.5) stays held under "hold"; under "cone" it slides once more, and a contact sliding
     after that (``flips`` = MAX_FLIPS + 1) that goes back slides on (under "hold" it sticks). So
     does one that began the step sliding, went back, stuck and slid again (``flips`` =
-    MAX_FLIPS)."""
+    MAX_FLIPS); kernels.verification.coulomb_backslide reports how far such a slide went back."""
     from kernels import records as R
-    from kernels.verification import MAX_FLIPS, verify_supports
+    from kernels.verification import MAX_FLIPS, coulomb_backslide, verify_supports
 
     walls = R.box_walls(10.0, 10.0, 0.0, laws=(R.FRICTION, R.SMOOTH, R.SMOOTH, R.SMOOTH),
                         mu=(0.5, 0.0, 0.0, 0.0))  # fmt: skip
@@ -289,6 +289,9 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
         back.flips[0, 1] = flips
         assert verify(back, np.array([[0.0, -1e-3]])) == (0 if cone else 1)  # went back 1e-3 mm
         assert back.support[0, 1] == (R.NO_WALL if cone else R.LEFT)
+        # the runs' max_coulomb_backslide_mm: under "cone" the 1e-3 mm back (exactly: one
+        # subtraction from 0), under "hold" none, since the contact sticks
+        assert coulomb_backslide(np.array([[0.0, -1e-3]]), walls, back) == (1e-3 if cone else 0.0)
 
 
 def test_slide_reversal_must_be_hold_or_cone():
