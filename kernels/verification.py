@@ -371,32 +371,41 @@ def coulomb_excess(g, perm, walls, contacts):
 
 
 @njit(cache=True)
-def coulomb_backslide(u, walls, contacts):
+def coulomb_backslide(u, g, perm, walls, contacts, ctol):
     """How far the sliding contacts of the FRICTION walls moved back against their sliding
-    direction at a converged solve: the largest ``-slip (u - prescribed)`` [mm] (0 when every one
-    moved with its slide or not at all).
+    direction at a converged solve, and with what force: the largest ``-slip (u - prescribed)``
+    [mm] (0 when every one moved with its slide or not at all), and the largest Coulomb force
+    ``mu N`` [N] of a contact that moved back by more than ``ctol``.
 
-    The verifications make a sliding contact that went back by more than the crossing tolerance
-    stick where its slide began, except under ``walls.slide_reversal = "cone"`` for a contact
-    that already changed twice in the step (:data:`MAX_FLIPS`): it slides on to the step's end with
-    its force at ``mu N``, and an accepted step may carry it back against that force. This says by
-    how much (docs/model.md, Wall laws). ``u`` is the step's increment, as in :func:`verify_supports`.
+    The verifications make a sliding contact that went back by more than ``ctol`` (the crossing
+    tolerance) stick where its slide began, except under ``walls.slide_reversal = "cone"`` for a
+    contact that already changed twice in the step (:data:`MAX_FLIPS`): it slides on to the step's
+    end with its force at ``mu N``, and an accepted step may carry it back against that force.
+    These say by how much, and whether that force is anything (``mu N`` near 0: a free motion,
+    which Coulomb's law allows) (docs/model.md, Wall laws). ``u`` is the step's increment and
+    ``g`` the nodal force sum, as in :func:`verify_supports`.
     """
     sup = contacts.support
     tan = contacts.tangent
     slip = contacts.slip
     pre = contacts.prescribed
     dim = sup.shape[1]
-    worst = 0.0
+    back_mm = 0.0
+    force_N = 0.0
     for i in range(sup.shape[0]):
+        p = dim * perm[i]
         for b in range(dim):
             w = tan[i, b]
             if w == NO_WALL or sup[i, b] == w or walls.law[w] != FRICTION or slip[i, b] == 0.0:
                 continue
             back = -slip[i, b] * (u[i, b] - pre[i, b])
-            if back > worst:
-                worst = back
-    return worst
+            if back > back_mm:
+                back_mm = back
+            if back > ctol:
+                f = walls.mu[w] * normal_force(i, w, walls, sup, g, p)
+                if f > force_N:
+                    force_N = f
+    return back_mm, force_N
 
 
 @njit(cache=True)
