@@ -488,7 +488,7 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
             # and the largest motion back against a slide that an accepted solve kept [mm]
             # ("cone" lets a contact slide on after two changes in a step; docs/model.md, Wall laws)
             "max_coulomb_backslide_mm": float(state.coulomb_backslide[0]),
-            "max_coulomb_backslide_force_N": float(state.coulomb_backslide_force[0]),
+            "max_coulomb_backslide_work_mJ": float(state.coulomb_backslide_work[0]),
             "verification_resolves": int(state.verify[0]),
             "substeps": int(state.substeps[0]),
             "cutbacks": int(state.cutbacks[0]),

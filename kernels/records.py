@@ -319,8 +319,8 @@ class State(NamedTuple):
     # the largest motion back against its slide of a sliding contact at an accepted solve [mm]
     # (kernels.verification.coulomb_backslide: at most the crossing tolerance unless "cone")
     coulomb_backslide: np.ndarray
-    # and the largest mu N [N] of a sliding contact that moved back by more than that tolerance
-    coulomb_backslide_force: np.ndarray
+    # and the largest work mu N x that motion [mJ] of a contact that moved back past that tolerance
+    coulomb_backslide_work: np.ndarray
 
 
 class Failure(NamedTuple):
@@ -455,7 +455,7 @@ def new_state(n: int) -> State:
         tightened=i1(), tether=np.zeros(n), rejected=i1(), err_rej=f1(), dt_rej=f1(),
         jumped=i1(), krylov=i1(), krylov_failed=i1(), trust_clips=i1(),
         coulomb_excess=f1(), coulomb_violations=i1(), coulomb_row=f1(), coulomb_backslide=f1(),
-        coulomb_backslide_force=f1(),
+        coulomb_backslide_work=f1(),
     )  # fmt: skip
 
 

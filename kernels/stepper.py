@@ -1559,11 +1559,11 @@ def run_steps(
                     state.coulomb_row[0] = excess
                 if excess > numerics.tol * fref:
                     state.coulomb_violations[0] += 1
-                back, back_f = coulomb_backslide(u, work.g, lattice.perm, walls, contacts, ctol)
+                back, back_w = coulomb_backslide(u, work.g, lattice.perm, walls, contacts, ctol)
                 if back > state.coulomb_backslide[0]:
                     state.coulomb_backslide[0] = back
-                if back_f > state.coulomb_backslide_force[0]:
-                    state.coulomb_backslide_force[0] = back_f
+                if back_w > state.coulomb_backslide_work[0]:
+                    state.coulomb_backslide_work[0] = back_w
             if loading is not None and plate:  # the plate stays where the step left it
                 inc = off_new[pw] - off_old[pw]
                 walls.offset[pw] = off_new[pw]

@@ -373,15 +373,17 @@ def coulomb_excess(g, perm, walls, contacts):
 @njit(cache=True)
 def coulomb_backslide(u, g, perm, walls, contacts, ctol):
     """How far the sliding contacts of the FRICTION walls moved back against their sliding
-    direction at a converged solve, and with what force: the largest ``-slip (u - prescribed)``
-    [mm] (0 when every one moved with its slide or not at all), and the largest Coulomb force
-    ``mu N`` [N] of a contact that moved back by more than ``ctol``.
+    direction at a converged solve, and what that cost: the largest ``back = -slip (u -
+    prescribed)`` [mm] (0 when every one moved with its slide or not at all), and the largest work
+    ``mu N back`` [N mm = mJ] that a wall's Coulomb force did along such a motion (a force against
+    the slide, on a motion against the slide: work put in where friction takes it out), over the
+    contacts that moved back by more than ``ctol``.
 
     The verifications make a sliding contact that went back by more than ``ctol`` (the crossing
     tolerance) stick where its slide began, except under ``walls.slide_reversal = "cone"`` for a
     contact that already changed twice in the step (:data:`MAX_FLIPS`): it slides on to the step's
     end with its force at ``mu N``, and an accepted step may carry it back against that force.
-    These say by how much, and whether that force is anything (``mu N`` near 0: a free motion,
+    These say by how much, and whether the force was anything (``mu N`` near 0: a free motion,
     which Coulomb's law allows) (docs/model.md, Wall laws). ``u`` is the step's increment and
     ``g`` the nodal force sum, as in :func:`verify_supports`.
     """
@@ -391,7 +393,7 @@ def coulomb_backslide(u, g, perm, walls, contacts, ctol):
     pre = contacts.prescribed
     dim = sup.shape[1]
     back_mm = 0.0
-    force_N = 0.0
+    work_mJ = 0.0
     for i in range(sup.shape[0]):
         p = dim * perm[i]
         for b in range(dim):
@@ -402,10 +404,10 @@ def coulomb_backslide(u, g, perm, walls, contacts, ctol):
             if back > back_mm:
                 back_mm = back
             if back > ctol:
-                f = walls.mu[w] * normal_force(i, w, walls, sup, g, p)
-                if f > force_N:
-                    force_N = f
-    return back_mm, force_N
+                work = walls.mu[w] * normal_force(i, w, walls, sup, g, p) * back
+                if work > work_mJ:
+                    work_mJ = work
+    return back_mm, work_mJ
 
 
 @njit(cache=True)

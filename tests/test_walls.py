@@ -290,11 +290,11 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
         assert verify(back, np.array([[0.0, -1e-3]])) == (0 if cone else 1)  # went back 1e-3 mm
         assert back.support[0, 1] == (R.NO_WALL if cone else R.LEFT)
         # the runs' max_coulomb_backslide_mm: under "cone" the 1e-3 mm back (exactly: one
-        # subtraction from 0), under "hold" none, since the contact sticks; and
-        # max_coulomb_backslide_force_N
-        # with its Coulomb force mu N = 0.5 x 1 N (the left wall's reaction in g)
+        # subtraction from 0), under "hold" none, since the contact sticks
+        # max_coulomb_backslide_work_mJ: its Coulomb force mu N = 0.5 x 1 N (the left wall's
+        # reaction in g) along those 1e-3 mm (exact: products by 0.5 and by 1)
         moved = coulomb_backslide(np.array([[0.0, -1e-3]]), g, perm, walls, back, 1e-9)
-        assert moved == ((1e-3, 0.5) if cone else (0.0, 0.0))
+        assert moved == ((1e-3, 0.5 * 1e-3) if cone else (0.0, 0.0))
 
 
 def test_slide_reversal_must_be_hold_or_cone():

@@ -127,7 +127,7 @@ def command(
             f"mu N; {run['coulomb_violations']} accepted solves past the force tolerance (contacts "
             f"held after a slide that went back, docs/model.md, Wall laws); a sliding contact "
             f"moved back against its slide by at most {run['max_coulomb_backslide_mm']:.3g} mm, "
-            f"with a Coulomb force mu N of at most {run['max_coulomb_backslide_force_N']:.3g} N"
+            f"its Coulomb force doing at most {run['max_coulomb_backslide_work_mJ']:.3g} mJ along it"
         )
     if "held_load_N" in run:
         held = ", ".join(
