@@ -167,9 +167,10 @@ class WallsConfig:
     every direction while it touches; ``friction``: Coulomb with the coefficient ``*_friction``,
     and on a sliding contact the viscous drag ``slide_drag_N_s_per_mm`` times its speed (the
     regularised slide; 0: Coulomb's law alone). ``slide_reversal``: a Coulomb contact that slid,
-    went back, stuck and is past ``mu N`` again is ``"hold"``: held for the rest of the step (past
-    the cone by what the hold takes), or ``"cone"``: let slide to the step's end (its force stays
-    ``mu N``, and it may move back against its slide by a little).
+    went back, stuck and is past ``mu N`` again is ``"cone"`` (the default): let slide to the step's
+    end (its force stays ``mu N``, and it may move back against its slide by a little,
+    ``max_coulomb_backslide_mm``), or ``"hold"``: held for the rest of the step (past the cone by
+    what the hold takes, ``max_coulomb_excess_N``; the rule before the twentieth session).
     """
 
     side: str = "smooth"
@@ -179,7 +180,7 @@ class WallsConfig:
     floor_friction: float = 0.0
     piston_friction: float = 0.0
     slide_drag_N_s_per_mm: float = 0.0
-    slide_reversal: str = "hold"
+    slide_reversal: str = "cone"
 
 
 # how the piston is driven (docs/model.md, Load control)
@@ -321,6 +322,9 @@ _OMITTED_AT_DEFAULT = {
     ("walls", "floor_friction"): 0.0,
     ("walls", "piston_friction"): 0.0,
     ("walls", "slide_drag_N_s_per_mm"): 0.0,
+    # "hold" was the rule of every Coulomb run before "cone" became the default: a run written
+    # then resumes as "hold" (a scene without Coulomb walls leaves the key out whatever its value,
+    # config_to_dict)
     ("walls", "slide_reversal"): "hold",
     # displacement control is the loading of every run before load control
     ("loading", "mode"): "displacement",
@@ -662,6 +666,18 @@ def expand_sweep(cfg: Config) -> list[tuple[dict[str, Any], Config]]:
     return cases
 
 
+# keys of [walls] that act only on a Coulomb wall: a scene without one leaves them out of the
+# resolved config (and its hash) whatever their value, as they change nothing in its tables
+_COULOMB_ONLY = ("slide_reversal",)
+
+
+def has_coulomb_walls(walls: WallsConfig) -> bool:
+    """Whether a surface runs Coulomb's law: ``"friction"`` with mu > 0 (mu = 0 runs as smooth,
+    ensemble.compaction.wall_laws)."""
+    return any(getattr(walls, s) == "friction" and getattr(walls, f"{s}_friction") > 0.0
+               for s in ("side", "floor", "piston"))  # fmt: skip
+
+
 def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(cfg):
@@ -673,6 +689,7 @@ def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
             for k, v in dataclasses.asdict(sec).items()
             if v is not None
             and not ((f.name, k) in _OMITTED_AT_DEFAULT and v == _OMITTED_AT_DEFAULT[(f.name, k)])
+            and not (f.name == "walls" and k in _COULOMB_ONLY and not has_coulomb_walls(sec))
         }
         if table:  # a section all of whose keys are left out at their defaults goes too
             out[f.name] = table
