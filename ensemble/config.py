@@ -167,10 +167,10 @@ class WallsConfig:
     every direction while it touches; ``friction``: Coulomb with the coefficient ``*_friction``,
     and on a sliding contact the viscous drag ``slide_drag_N_s_per_mm`` times its speed (the
     regularised slide; 0: Coulomb's law alone). ``slide_reversal``: a Coulomb contact that slid,
-    went back, stuck and is past ``mu N`` again is ``"cone"`` (the default): let slide to the step's
-    end (its force stays ``mu N``, and it may move back against its slide by a little,
-    ``max_coulomb_backslide_mm``), or ``"hold"``: held for the rest of the step (past the cone by
-    what the hold takes, ``max_coulomb_excess_N``; the rule before the twentieth session).
+    went back, stuck and is past ``mu N`` again is ``"hold"`` (the default): held for the rest of the
+    step (past the cone by what the hold takes, ``max_coulomb_excess_N``), or ``"cone"``: let slide
+    to the step's end (its force stays ``mu N``, and it may move back against its slide,
+    ``max_coulomb_backslide_mm``).
     """
 
     side: str = "smooth"
@@ -180,7 +180,7 @@ class WallsConfig:
     floor_friction: float = 0.0
     piston_friction: float = 0.0
     slide_drag_N_s_per_mm: float = 0.0
-    slide_reversal: str = "cone"
+    slide_reversal: str = "hold"
 
 
 # how the piston is driven (docs/model.md, Load control)
@@ -322,9 +322,8 @@ _OMITTED_AT_DEFAULT = {
     ("walls", "floor_friction"): 0.0,
     ("walls", "piston_friction"): 0.0,
     ("walls", "slide_drag_N_s_per_mm"): 0.0,
-    # "hold" was the rule of every Coulomb run before "cone" became the default: a run written
-    # then resumes as "hold" (a scene without Coulomb walls leaves the key out whatever its value,
-    # config_to_dict)
+    # "hold" is the rule of every Coulomb run before the key (a scene without Coulomb walls leaves
+    # it out whatever its value, config_to_dict)
     ("walls", "slide_reversal"): "hold",
     # displacement control is the loading of every run before load control
     ("loading", "mode"): "displacement",

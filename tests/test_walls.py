@@ -298,23 +298,23 @@ def test_a_contact_past_the_cone_again_after_a_reversal_is_held_or_slides_on(con
 
 
 def test_slide_reversal_is_in_the_config_hash_only_where_a_coulomb_wall_reads_it():
-    """The default "cone" leaves a scene without Coulomb walls with the hash (and the case key
-    that resume matches parts by) it had when "hold" was the default, and mu = 0 is smooth; with a
-    Coulomb wall the two readings are different runs, and "hold" keeps the hash of the runs of
-    before the switch, which left the key out (what _OMITTED_AT_DEFAULT is for)."""
+    """A scene without Coulomb walls (mu = 0 is smooth) has one hash (and one case key, which
+    resume matches parts by) under either reading, the hash of the runs before the key; with a
+    Coulomb wall the two readings are different runs, and the default "hold" keeps the hash of the
+    runs before the key, which left it out (what _OMITTED_AT_DEFAULT is for)."""
     from ensemble.config import config_hash, config_to_toml
 
     smooth = make_cfg()
-    assert smooth.walls.slide_reversal == "cone"
+    assert smooth.walls.slide_reversal == "hold"
     for walls in ({}, {"walls.side": "friction"}):  # mu = 0: smooth
         base = apply_overrides(smooth, walls)
-        held = apply_overrides(base, {"walls.slide_reversal": "hold"})
-        assert config_hash(base) == config_hash(held)
-        assert "slide_reversal" not in config_to_toml(base)
-    coulomb = apply_overrides(smooth, {"walls.side": "friction", "walls.side_friction": 0.5})
-    held = apply_overrides(coulomb, {"walls.slide_reversal": "hold"})
-    assert config_hash(coulomb) != config_hash(held)
-    assert 'slide_reversal = "cone"' in config_to_toml(coulomb)
+        coned = apply_overrides(base, {"walls.slide_reversal": "cone"})
+        assert config_hash(base) == config_hash(coned)
+        assert "slide_reversal" not in config_to_toml(coned)
+    held = apply_overrides(smooth, {"walls.side": "friction", "walls.side_friction": 0.5})
+    coned = apply_overrides(held, {"walls.slide_reversal": "cone"})
+    assert config_hash(coned) != config_hash(held)
+    assert 'slide_reversal = "cone"' in config_to_toml(coned)
     assert "slide_reversal" not in config_to_toml(held)
 
 
