@@ -394,7 +394,8 @@ def compact(cfg: Config, packing: Packing, progress: bool = False) -> Compaction
         krylov_max=int(c.krylov_iterations),
         cone_reversal=cfg.walls.slide_reversal == "cone",
     )
-    walls = R.box_walls(width, h0, dz, *wall_laws(cfg))
+    walls = R.box_walls(width, h0, dz, *wall_laws(cfg),
+                        side_glide_mm=float(cfg.walls.side_velocity_mm_s * dt))
     friction = R.wall_friction(walls)  # None: run_steps compiled without the sliding contacts
     # the adaptive steps' local error allowed (None: fixed steps, compiled without the estimate)
     step_tol = float(c.step_tolerance) if c.adaptive else None

@@ -170,7 +170,10 @@ class WallsConfig:
     went back, stuck and is past ``mu N`` again is ``"hold"`` (the default): held for the rest of the
     step (past the cone by what the hold takes, ``max_coulomb_excess_N``), or ``"cone"``: let slide
     to the step's end (its force stays ``mu N``, and it may move back against its slide,
-    ``max_coulomb_backslide_mm``).
+    ``max_coulomb_backslide_mm``). ``side_velocity_mm_s``: both side walls move along their planes
+    at this speed (+ upward), carrying their sticking contacts with them (a column whose walls
+    slide past it, the way Janssen's friction is fully mobilised: docs/validation.md); it acts only
+    on "fixed" and Coulomb side walls.
     """
 
     side: str = "smooth"
@@ -181,6 +184,7 @@ class WallsConfig:
     piston_friction: float = 0.0
     slide_drag_N_s_per_mm: float = 0.0
     slide_reversal: str = "hold"
+    side_velocity_mm_s: float = 0.0
 
 
 # how the piston is driven (docs/model.md, Load control)
@@ -325,6 +329,9 @@ _OMITTED_AT_DEFAULT = {
     # "hold" is the rule of every Coulomb run before the key (a scene without Coulomb walls leaves
     # it out whatever its value, config_to_dict)
     ("walls", "slide_reversal"): "hold",
+    # side walls that stand still are the walls of every run before the key (side walls that hold
+    # nothing along their planes leave it out whatever its value, config_to_dict)
+    ("walls", "side_velocity_mm_s"): 0.0,
     # displacement control is the loading of every run before load control
     ("loading", "mode"): "displacement",
     ("loading", "loads_N"): (),
@@ -677,6 +684,12 @@ def has_coulomb_walls(walls: WallsConfig) -> bool:
                for s in ("side", "floor", "piston"))  # fmt: skip
 
 
+def has_gripping_sides(walls: WallsConfig) -> bool:
+    """Whether the side walls hold anything along their planes (``"fixed"``, or ``"friction"``
+    with mu > 0): only those feel ``walls.side_velocity_mm_s``."""
+    return walls.side == "fixed" or (walls.side == "friction" and walls.side_friction > 0.0)
+
+
 def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(cfg):
@@ -689,6 +702,7 @@ def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
             if v is not None
             and not ((f.name, k) in _OMITTED_AT_DEFAULT and v == _OMITTED_AT_DEFAULT[(f.name, k)])
             and not (f.name == "walls" and k in _COULOMB_ONLY and not has_coulomb_walls(sec))
+            and not (f.name == "walls" and k == "side_velocity_mm_s" and not has_gripping_sides(sec))
         }
         if table:  # a section all of whose keys are left out at their defaults goes too
             out[f.name] = table

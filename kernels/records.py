@@ -104,6 +104,9 @@ class Walls(NamedTuple):
     # (W,) float64: the viscous drag of a FRICTION wall's sliding contacts [N s/mm] (docs/model.md,
     # Wall laws: the regularised slide; 0: Coulomb's law alone)
     drag: np.ndarray
+    # (W, D) float64 [mm per tick]: the wall's motion along its plane, by axis (0 on its normal
+    # axis): what its sticking contacts are carried along with (docs/model.md, Wall laws)
+    glide: np.ndarray
 
 
 class Lattice(NamedTuple):
@@ -340,12 +343,15 @@ class Failure(NamedTuple):
 
 def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float,
               laws=(SMOOTH, SMOOTH, SMOOTH, SMOOTH), mu=(0.0, 0.0, 0.0, 0.0),
-              drag=(0.0, 0.0, 0.0, 0.0)) -> Walls:  # fmt: skip
+              drag=(0.0, 0.0, 0.0, 0.0), side_glide_mm: float = 0.0) -> Walls:  # fmt: skip
     """The 2D box: side walls at 0 and ``width``, the floor at 0, the piston at ``height``.
 
-    The piston moves down by ``piston_rate_mm`` each tick. ``laws``, ``mu`` and ``drag`` [N s/mm]:
-    per wall, in table order (left, right, floor, piston).
+    The piston moves down by ``piston_rate_mm`` each tick, and both side walls up along their
+    planes by ``side_glide_mm``. ``laws``, ``mu`` and ``drag`` [N s/mm]: per wall, in table order
+    (left, right, floor, piston).
     """
+    glide = np.zeros((4, 2))
+    glide[0, 1] = glide[1, 1] = float(side_glide_mm)
     return Walls(
         axis=np.array([0, 0, 1, 1], np.int64),
         sign=np.array([1.0, -1.0, 1.0, -1.0]),
@@ -354,6 +360,7 @@ def box_walls(width_mm: float, height_mm: float, piston_rate_mm: float,
         law=np.array(laws, np.int64),
         mu=np.array(mu, np.float64),
         drag=np.array(drag, np.float64),
+        glide=glide,
     )
 
 

@@ -1211,7 +1211,7 @@ def run_steps(
             capped = plate and loading.capped[0] != 0
         switches = 0
         if step == 1:
-            assign_supports(x0, rp, walls, off_old, off_new, stol, contacts)
+            assign_supports(x0, rp, walls, off_old, off_new, t_new - t_old, stol, contacts)
         _copy_2d(saved_sup, sup)
         _copy_2d(saved_tan, contacts.tangent)
         _copy_2d(saved_slip, contacts.slip)
@@ -1254,7 +1254,7 @@ def run_steps(
             _copy_2d(contacts.slip, saved_slip)
             if plate:
                 off_new[pw] = off_old[pw] + (cap_inc if capped else pl_pred)
-            refresh_supports(x0, rp, walls, off_new, contacts)
+            refresh_supports(x0, rp, walls, off_new, t_new - t_old, contacts)
             status = CONVERGED
             changes = 0
             # predictor (docs/model.md): the candidate of _predict that foresaw the last step best

@@ -7,8 +7,9 @@ contact (:class:`kernels.records.Contacts`) holds the wall-normal degree of free
 particles: zero; the piston: its step). Each degree of freedom takes at most one wall, the first in
 table order. On a "fixed" or "friction" wall (``Walls.law``) the contact also holds the particle's
 other axes (tangential contacts: ``Contacts.tangent``): a sticking axis is a support with the wall's
-tangential motion (none) prescribed; on a friction wall an axis whose holding force passes
-``mu N`` slides instead, pushed back by ``mu N`` (docs/model.md, Wall laws).
+tangential motion over the step (``Walls.glide``, none but where a config moves the side walls)
+prescribed; on a friction wall an axis whose holding force passes ``mu N`` slides instead, pushed
+back by ``mu N`` (docs/model.md, Wall laws).
 
 Every comparison with a wall is written on the side of the plane it stands for (``x - r <= offset +
 tol`` for a wall facing +x, ``x + r >= -offset - tol`` for one facing -x), so that a box's walls at 0
@@ -63,11 +64,11 @@ def _distance(c, sign, offset):
 
 
 @njit(cache=True)
-def assign_supports(x0, rp, walls, off_old, off_new, stol, contacts):
+def assign_supports(x0, rp, walls, off_old, off_new, dt, stol, contacts):
     """Supports at the start of compaction: every particle whose rim touches a wall.
 
     Section 2.2.2: boundary conditions act on the nodes of the particles in contact with the
-    container; a moving wall's nodes (the piston) get its step.
+    container; a moving wall's nodes (the piston) get its step. ``dt`` [ticks]: the step's length.
     """
     sup = contacts.support
     pre = contacts.prescribed
@@ -88,14 +89,15 @@ def assign_supports(x0, rp, walls, off_old, off_new, stol, contacts):
         for a in range(x0.shape[1]):
             w = sup[i, a]
             if w != NO_WALL and walls.axis[w] == a:
-                _add_tangents(i, w, walls, contacts)
+                _add_tangents(i, w, walls, contacts, dt)
 
 
 @njit(cache=True)
-def _add_tangents(i, w, walls, contacts):
+def _add_tangents(i, w, walls, contacts, dt):
     """A contact of particle ``i`` with wall ``w`` of a FIXED or FRICTION law: it sticks on each
-    other axis that is free (held at its start position: the walls do not move along their
-    planes). Returns the axes added."""
+    other axis that is free, carried along by the wall's motion along its plane over the step of
+    ``dt`` ticks (``Walls.glide``: 0 but where a config moves the side walls). Returns the axes
+    added."""
     if walls.law[w] == SMOOTH:
         return 0
     added = 0
@@ -103,7 +105,7 @@ def _add_tangents(i, w, walls, contacts):
         if b == walls.axis[w] or contacts.support[i, b] != NO_WALL or contacts.tangent[i, b] != NO_WALL:
             continue
         contacts.support[i, b] = w
-        contacts.prescribed[i, b] = 0.0
+        contacts.prescribed[i, b] = walls.glide[w, b] * dt
         contacts.tangent[i, b] = w
         contacts.slip[i, b] = 0.0
         added += 1
@@ -166,15 +168,19 @@ def friction_loads(g, perm, walls, contacts, u, dt_s):
 
 
 @njit(cache=True)
-def refresh_supports(x0, rp, walls, off_new, contacts):
+def refresh_supports(x0, rp, walls, off_new, dt, contacts):
     """Carry the supports of the last step into the next one and set their prescribed increments.
 
     Supports persist from step to step: a support released for tension stays released, and a new
     one appears only where the verification of a step finds a crossing (Fig. 7a/b). Re-adding every
     touching particle at each step start would re-release the same tensile supports every step.
+    A tangential contact, sticking or sliding, starts the step of ``dt`` ticks where its wall carries
+    its start position (``Walls.glide``): a sticking one is held there, a sliding one sticks there
+    again if it goes back.
     """
     sup = contacts.support
     pre = contacts.prescribed
+    tan = contacts.tangent
     dim = x0.shape[1]
     for i in range(x0.shape[0]):
         for a in range(dim):
@@ -182,13 +188,15 @@ def refresh_supports(x0, rp, walls, off_new, contacts):
             w = sup[i, a]
             if w != NO_WALL and walls.axis[w] == a:
                 pre[i, a] = _on_wall(x0[i, a], rp[i], walls.sign[w], off_new[w])
+            elif tan[i, a] != NO_WALL:
+                pre[i, a] = walls.glide[tan[i, a], a] * dt
         # a touching particle of a FIXED or FRICTION wall sticks on the axes that came free (a
         # corner's other support released); a sliding axis goes on sliding. Tangential contacts
         # never outlive their normal support: verify_supports releases them together.
         for a in range(dim):
             w = sup[i, a]
             if w != NO_WALL and walls.axis[w] == a:
-                _add_tangents(i, w, walls, contacts)
+                _add_tangents(i, w, walls, contacts, dt)
 
 
 @njit(cache=True)
@@ -333,7 +341,7 @@ def verify_supports(
                     # contacts return at the next step, refresh_supports). Held in both directions
                     # it pulled on the wall, and free it crossed it: the tensile hold stood, and such
                     # holds glued a load-controlled packing to fixed walls (docs/model.md).
-                    if released[i] == 0 and _add_tangents(i, w, walls, contacts) > 0:
+                    if released[i] == 0 and _add_tangents(i, w, walls, contacts, 0.0) > 0:
                         for b in range(dim):  # held where it was caught
                             if contacts.tangent[i, b] == w and sup[i, b] == w:
                                 pre[i, b] = u[i, b]

@@ -130,6 +130,91 @@ def test_balances_with_self_weight_between_friction_walls(mu):
         assert (y_a == p.y_mm[2]).all()  # A stuck where it was
 
 
+@pytest.mark.parametrize("mu", [0.3, 0.75])
+def test_side_walls_moving_along_their_planes_carry_what_sticks_to_them(mu):
+    """walls.side_velocity_mm_s on the arch (1 mm/s up, 1e-3 mm a step). At mu 0.75 (> tan phi) A
+    and B stick, so the walls carry them up by v dt a step exactly (a sticking contact's increment
+    is its wall's motion; 1e-12 mm is the round-off of five sums of 1e-3), and the balances hold as
+    on standing walls (1e-6 of the loads, test_balances_with_self_weight_between_friction_walls).
+    At mu 0.3 A and B slide down faster than the walls rise: Coulomb's force mu N does not depend on
+    the slide's speed (no slide drag), so the steps are the standing walls' (to 1e-12: the same
+    solution, reached from a slide reference moved by the wall, differs in the last bit)."""
+    v = 1.0
+    p, cfg, still = arch(mu)
+    _, cfg_v, moving = arch(mu, walls__side_velocity_mm_s=v)
+    parts = moving.snapshots[moving.snapshots.kind == "particle"]
+    if mu > np.tan(PHI):
+        steps = np.arange(1, len(moving.steps) + 1)
+        for i in (2, 3):  # A and B
+            y = parts[parts.i == i].y_mm.to_numpy()
+            np.testing.assert_allclose(y - p.y_mm[i], steps * v * cfg_v.compaction.dt_s, rtol=0, atol=1e-12)
+        s = moving.steps
+        weight = particle_weights_N(cfg, p.r_core_mm, p.r_mm).sum()
+        scale = weight + s.top_reaction_N.abs().max()
+        vertical = s.base_reaction_N - s.top_reaction_N + s.left_wall_shear_N + s.right_wall_shear_N
+        np.testing.assert_allclose(vertical, weight, atol=1e-6 * scale)
+        # the rising walls hold more of the weight than the standing ones
+        assert (s.left_wall_shear_N > still.steps.left_wall_shear_N).all()
+        # Coulomb's cone on each wall, but for what the run itself reports past it: at the first
+        # step the rising wall pulls A past mu N, it slides, goes back and is held ("hold", the
+        # default slide_reversal: 2.2e-5 N past the cone, coulomb_excess_N says so)
+        for side in ("left", "right"):
+            cone = mu * s[f"{side}_wall_reaction_N"] * (1 + 1e-9) + s.coulomb_excess_N
+            assert (s[f"{side}_wall_shear_N"].abs() <= cone).all()
+    else:
+        # the same solution by another path (the slide's reference moved with the wall: the Newton
+        # count and the last residual differ): forces and positions to 1e-12 (they differ in the
+        # last bit only)
+        counts = [c for c in still.steps.columns if c in ("newton_iterations", "residual")]
+        pd.testing.assert_frame_equal(moving.steps.drop(columns=counts), still.steps.drop(columns=counts),
+                                      check_exact=False, rtol=1e-12)  # fmt: skip
+        y = parts[parts.i == 2].y_mm.to_numpy()
+        assert y[-1] < p.y_mm[2] - 1e-4  # A slid down onto D, as on standing walls
+
+
+def test_side_velocity_is_in_the_config_hash_only_where_the_side_walls_grip():
+    """Side walls that hold nothing along their planes (smooth, or Coulomb with mu = 0) are the
+    same run at any speed along them: one hash, the hash of the runs before the key; fixed or
+    Coulomb side walls that move are another run, and standing ones keep the hash."""
+    from ensemble.config import config_hash
+
+    smooth = make_cfg()
+    for walls in ({}, {"walls.side": "friction"}, {"walls.floor": "fixed"}):
+        base = apply_overrides(smooth, walls)
+        assert config_hash(apply_overrides(base, {"walls.side_velocity_mm_s": 0.3})) == config_hash(base)
+    for walls in ({"walls.side": "fixed"}, {"walls.side": "friction", "walls.side_friction": 0.5}):
+        base = apply_overrides(smooth, walls)
+        assert config_hash(apply_overrides(base, {"walls.side_velocity_mm_s": 0.3})) != config_hash(base)
+        assert config_hash(apply_overrides(base, {"walls.side_velocity_mm_s": 0.0})) == config_hash(base)
+
+
+def test_a_tangential_contact_starts_the_step_where_its_wall_carries_it():
+    """kernels.verification.refresh_supports with side walls gliding 0.25 mm a tick: a sticking
+    and a sliding contact of the left wall both start a step of 2 ticks at 0.5 mm (where a sliding
+    one sticks again if it goes back), the normal support keeps its own increment, and a floor
+    contact (the floor does not glide) starts at 0 (exact: products of binary fractions)."""
+    from kernels import records as R
+    from kernels.verification import refresh_supports
+
+    walls = R.box_walls(10.0, 10.0, 0.0, laws=(R.FRICTION, R.FRICTION, R.FRICTION, R.SMOOTH),
+                        mu=(0.5, 0.5, 0.5, 0.0), side_glide_mm=0.25)  # fmt: skip
+    x0 = np.array([[1.0, 5.0], [1.0, 7.0], [5.0, 1.0]])
+    rp = np.ones(3)
+    c = R.new_contacts(3, 2, 4)
+    c.support[0] = (R.LEFT, R.LEFT)  # sticking on the left wall
+    c.tangent[0, 1] = R.LEFT
+    c.support[1, 0] = R.LEFT  # sliding down it
+    c.tangent[1, 1] = R.LEFT
+    c.slip[1, 1] = -1.0
+    c.support[2] = (R.FLOOR, R.FLOOR)  # sticking on the floor
+    c.tangent[2, 0] = R.FLOOR
+    refresh_supports(x0, rp, walls, walls.offset, 2.0, c)
+    assert c.prescribed[0, 1] == c.prescribed[1, 1] == 0.5
+    assert c.prescribed[0, 0] == c.prescribed[1, 0] == 0.0  # the rims sit on the wall
+    assert c.prescribed[2, 0] == 0.0 and c.prescribed[2, 1] == 0.0
+    assert c.slip[1, 1] == -1.0 and c.support[1, 1] == R.NO_WALL  # still sliding
+
+
 def _slide(c, mu=0.3):
     """The arch with a slide drag ``c`` [N s/mm]: its steps, A's heights and speeds [mm/s]."""
     p, cfg, res = arch(mu, walls__slide_drag_N_s_per_mm=c)
@@ -465,7 +550,7 @@ def test_a_particle_caught_again_after_a_release_is_a_roller_until_the_step_ends
     assert verify(contacts, np.zeros(2), u) == 1  # caught again
     assert contacts.support[0, 1] == 2 and contacts.prescribed[0, 1] == 0.0  # back on the floor
     assert contacts.support[0, 0] == R.NO_WALL and contacts.tangent[0, 0] == R.NO_WALL  # a roller
-    refresh_supports(x0 + u, rp, walls, off_new, contacts)  # the next step: held along it again
+    refresh_supports(x0 + u, rp, walls, off_new, 1.0, contacts)  # the next step: held along it again
     assert contacts.tangent[0, 0] == 2 and contacts.support[0, 0] == 2 and contacts.slip[0, 0] == 0.0
     # a first catch (no release in the step) holds it along the floor where the solve put it
     contacts = R.new_contacts(1, 2, 4)
