@@ -1,10 +1,14 @@
 """Janssen (1895) against the column of configs/janssen.toml (docs/validation.md, "Janssen").
 
     python benchmarks/janssen.py [--realizations 4] [--jobs 2] [--out results/janssen-study]
+                                 [--side-velocities 0,1] [--duration 3] [--laws mu0.2,fixed]
 
 Runs the column with smooth side walls, Coulomb side walls of mu = 0.2, 0.5, 1.0 and fixed side
 walls (the same seeds for each), and prints per law, as mean ± standard error over the
-realizations at the last step:
+realizations at the last step. With ``--side-velocities`` the gripping side walls (Coulomb and
+fixed) also run moving up along their planes at each speed [mm/s] (``walls.side_velocity_mm_s``:
+the column made to slide down its walls, as Janssen's law assumes), for ``--duration`` seconds
+(the config's 1 s when 0 is the only speed); the smooth walls do not feel it and run once.
 
 - ``base share``: the floor's load over the weight (``base_reaction_N - top_reaction_N``: the
   piston does not touch; its virtual wall bar is all it carries);
@@ -18,6 +22,9 @@ realizations at the last step:
   ``G / (2 W)`` overstates it and understates K);
 - ``mobilised``: the walls' shear over ``mu`` times their normal reactions (1 in Janssen's
   column, which slides down its walls everywhere);
+- ``janssen_mobilised``: Janssen's share with the friction the walls carry, ``mobilised x mu``, in
+  place of mu, and ``K_stress`` (his law for a column whose walls hold what they hold: it tests the
+  shape of his pressure profile, as the share is ``1 - (wall shear) / G`` whatever the profile);
 - ``balance``: ``(base + wall shear) / G - 1``.
 
 It draws ``docs/figures/validation/janssen/base-share.png``. Finished realizations in ``--out``
@@ -106,11 +113,13 @@ def measure(out: Path, cfg) -> pd.DataFrame:
         bars = end[(end.kind == "bar") & (end.realization == r)]
         syy, _, _ = mean_vertical_stress(cfg, p, bars)
         k_stress = n / h / syy
+        mobilised = shear / (2.0 * mu * n) if 0.0 < mu < np.inf else np.nan
         rows.append({
             "realization": r, "status": "ok", "base_share": base / g, "K": k,
             "janssen": janssen_share(mu, k, h, w), "K_stress": k_stress,
             "janssen_stress": janssen_share(mu, k_stress, h, w),
-            "mobilised": shear / (2.0 * mu * n) if 0.0 < mu < np.inf else np.nan,
+            "mobilised": mobilised,
+            "janssen_mobilised": janssen_share(mobilised * mu, k_stress, h, w) if 0.0 < mu < np.inf else np.nan,
             "balance": (base + shear) / g - 1.0,
         })  # fmt: skip
     return pd.DataFrame(rows)
@@ -121,55 +130,89 @@ def main() -> None:
     ap.add_argument("--realizations", type=int, default=4)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "janssen-study")
+    ap.add_argument("--side-velocities", default="0", help="comma-separated speeds [mm/s] (+ up)")
+    ap.add_argument("--duration", type=float, default=None, help="seconds (default: the config's)")
+    ap.add_argument("--laws", default=",".join(n.replace(" ", "") for n, _, _ in LAWS),
+                    help="comma-separated subset of the laws (default: all)")  # fmt: skip
     args = ap.parse_args()
     base = load_config(CONFIG)
+    speeds = [float(v) for v in args.side_velocities.split(",")]
+    if args.duration is not None:  # the piston (1e-4 mm/s, clear of the column) sets the clock
+        base = apply_overrides(base, {"compaction.displacement_mm": base.compaction.velocity_mm_s * args.duration})
+    end = base.compaction.displacement_mm / base.scene.height_mm
     table = []
-    for name, law, mu in LAWS:
-        over = {"walls.side": law, "ensemble.realizations": args.realizations,
-                # a snapshot at the last step, which measure() reads (the config's own, 1.25e-6)
-                "output.snapshots_at": [0.0, base.compaction.displacement_mm / base.scene.height_mm]}  # fmt: skip
-        if law == "friction":
-            over["walls.side_friction"] = mu
-        cfg = apply_overrides(base, over)
-        out = args.out / name.replace(" ", "")
-        run_ensemble(cfg, out, jobs=args.jobs)
-        m = measure(out, cfg)
-        ok = m[m.status == "ok"]
-        row = {"walls": name, "ok": f"{len(ok)}/{len(m)}"}
-        for col in ("base_share", "janssen", "K", "janssen_stress", "K_stress", "mobilised", "balance"):
-            v = ok[col].to_numpy(dtype=float)
-            row[col] = v.mean()
-            row[col + "_se"] = v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else np.nan
-        table.append(row)
+    for v in speeds:
+        for name, law, mu in LAWS:
+            if name.replace(" ", "") not in args.laws.split(","):
+                continue
+            if law == "smooth" and v != speeds[0]:
+                continue  # smooth walls hold nothing along their planes: the same run
+            over = {"walls.side": law, "ensemble.realizations": args.realizations,
+                    "walls.side_velocity_mm_s": v,
+                    # a snapshot at the last step, which measure() reads (the config's own, 1.25e-6)
+                    "output.snapshots_at": [0.0, end]}  # fmt: skip
+            if law == "friction":
+                over["walls.side_friction"] = mu
+            cfg = apply_overrides(base, over)
+            tag = "" if v == 0.0 else f"-v{v:g}"
+            if args.duration is not None:
+                tag += f"-{args.duration:g}s"
+            out = args.out / (name.replace(" ", "") + tag)
+            run_ensemble(cfg, out, jobs=args.jobs)
+            m = measure(out, cfg)
+            ok = m[m.status == "ok"]
+            row = {"walls": name, "v_mm_s": v if law != "smooth" else 0.0, "ok": f"{len(ok)}/{len(m)}"}
+            for col in ("base_share", "janssen", "K", "janssen_stress", "K_stress", "mobilised",
+                        "janssen_mobilised", "balance"):  # fmt: skip
+                x = ok[col].to_numpy(dtype=float)
+                row[col] = x.mean()
+                row[col + "_se"] = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else np.nan
+            table.append(row)
     t = pd.DataFrame(table)
-    with pd.option_context("display.width", 200):
+    with pd.option_context("display.width", 250):
         print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-    plot(t)
+    if len(args.laws.split(",")) < len(LAWS):
+        print("no figure: a subset of the laws ran")
+        return
+    plot(t, args.duration if args.duration is not None else base.compaction.displacement_mm
+         / base.compaction.velocity_mm_s)  # fmt: skip
 
 
-def plot(t: pd.DataFrame) -> None:
+def plot(t: pd.DataFrame, duration_s: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fric = t[t.walls.str.startswith("mu")]
-    mus = fric.walls.str.split().str[1].astype(float).to_numpy()
-    fig, ax = plt.subplots(figsize=(6.0, 4.0), constrained_layout=True)
-    ax.errorbar(mus, fric.base_share, yerr=fric.base_share_se, fmt="o-", capsize=3,
-                label="model, Coulomb side walls (mean ± SE)")  # fmt: skip
-    ax.errorbar(mus, fric.janssen, yerr=fric.janssen_se, fmt="s--", capsize=3,
-                label="Janssen (1895), K over G / (2 W)")  # fmt: skip
-    ax.errorbar(mus, fric.janssen_stress, yerr=fric.janssen_stress_se, fmt="^:", capsize=3,
-                label="Janssen (1895), K over the column's own stress")  # fmt: skip
-    for name, style in (("smooth", ":"), ("fixed", "-.")):
-        row = t[t.walls == name].iloc[0]
-        ax.axhline(row.base_share, ls=style, color="grey", label=f"model, {name} side walls")
-    ax.set_xlabel("side-wall friction coefficient mu")
-    ax.set_ylabel("base load / weight")
-    ax.set_ylim(0.0, 1.05)
-    ax.set_title("Column 20 x 80 mm under its own weight (configs/janssen.toml)")
-    ax.legend(fontsize=8, loc="best")
+    speeds = sorted(t.v_mm_s.unique())
+    fig, axes = plt.subplots(1, len(speeds), figsize=(6.0 * len(speeds), 4.2), sharey=True,
+                             constrained_layout=True, squeeze=False)  # fmt: skip
+    for ax, v in zip(axes[0], speeds, strict=True):
+        here = t[(t.v_mm_s == v) | (t.walls == "smooth")]
+        fric = here[here.walls.str.startswith("mu")]
+        mus = fric.walls.str.split().str[1].astype(float).to_numpy()
+        ax.errorbar(mus, fric.base_share, yerr=fric.base_share_se, fmt="o-", capsize=3,
+                    label="model, Coulomb side walls (mean ± SE)")  # fmt: skip
+        ax.errorbar(mus, fric.janssen, yerr=fric.janssen_se, fmt="s--", capsize=3,
+                    label="Janssen (1895), K over G / (2 W)")  # fmt: skip
+        ax.errorbar(mus, fric.janssen_stress, yerr=fric.janssen_stress_se, fmt="^:", capsize=3,
+                    label="Janssen (1895), K over the column's own stress")  # fmt: skip
+        ax.plot(mus, fric.janssen_mobilised, "kx", ms=7,
+                label="Janssen with the friction mobilised and that K")  # fmt: skip
+        for name, style in (("smooth", ":"), ("fixed", "-.")):
+            rows = here[here.walls == name]
+            if rows.empty:
+                continue
+            row = rows.iloc[0]
+            ax.axhline(row.base_share, ls=style, color="grey", label=f"model, {name} side walls")
+        for m, f, k in zip(mus, fric.mobilised, fric.base_share, strict=True):
+            ax.annotate(f"{f:.2f}", (m, k), textcoords="offset points", xytext=(4, 6), fontsize=7)
+        ax.set_xlabel("side-wall friction coefficient mu (labels: friction mobilised)")
+        ax.set_ylim(0.0, 1.05)
+        walls = "standing side walls" if v == 0.0 else f"side walls moving up {v:g} mm/s for {duration_s:g} s"
+        ax.set_title(f"Column 20 x 80 mm under its own weight: {walls}", fontsize=9)
+        ax.legend(fontsize=7, loc="lower left")
+    axes[0][0].set_ylabel("base load / weight")
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(FIGURE, dpi=120)
     print(f"figure: {FIGURE.relative_to(ROOT)}")

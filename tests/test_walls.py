@@ -424,8 +424,11 @@ def janssen_column():
     packing = pack(base, make_rng(11))
     weight = particle_weights_N(base, packing.r_core_mm, packing.r_mm).sum()
     out = {}
-    for side in ("smooth", "friction"):
-        cfg = apply_overrides(base, {"walls.side": side})
+    for side in ("smooth", "friction", "moving"):
+        over = {"walls.side": "friction" if side == "moving" else side}
+        if side == "moving":  # the side walls slide up past the column, 1 mm over the 1 s
+            over["walls.side_velocity_mm_s"] = 1.0
+        cfg = apply_overrides(base, over)
         res = compact(cfg, packing)
         out[side] = res.steps.iloc[-1]
         snaps = res.snapshots[res.snapshots.snapshot == res.snapshots.snapshot.max()]
@@ -455,6 +458,28 @@ def test_janssen_column_friction_walls_carry_part_of_the_weight(janssen_column):
     # and no contact of it either, past the verifications' force tolerance (1e-4 of the loads,
     # far above round-off; a contact held after a slide that went back would show here)
     assert 0.0 <= last.coulomb_excess_N <= 1e-4 * weight
+
+
+def test_side_walls_moving_past_the_column_mobilise_more_of_their_friction(janssen_column):
+    """Janssen's premise (docs/validation.md, Janssen): walls that slide up past the column take
+    more of its weight than standing ones, and more of their friction (shear / mu N) is mobilised
+    (here 0.46 of the weight against 0.20, 0.68 of the friction against 0.29: far from a tie);
+    the vertical balance holds to the 1e-4 force tolerance, and each wall stays within its cone
+    but for what the run reports past it (coulomb_excess_N)."""
+    out, weight = janssen_column
+    still, moving = out["friction"], out["moving"]
+
+    def mobilised(last):
+        return (last.left_wall_shear_N + last.right_wall_shear_N) / (
+            0.5 * (last.left_wall_reaction_N + last.right_wall_reaction_N))
+
+    assert moving.left_wall_shear_N + moving.right_wall_shear_N > still.left_wall_shear_N + still.right_wall_shear_N
+    assert mobilised(moving) > mobilised(still)
+    base = moving.base_reaction_N - moving.top_reaction_N
+    assert base + moving.left_wall_shear_N + moving.right_wall_shear_N == pytest.approx(weight, rel=1e-4)
+    for side in ("left", "right"):
+        cone = 0.5 * moving[f"{side}_wall_reaction_N"] * (1 + 1e-4) + moving.coulomb_excess_N
+        assert abs(moving[f"{side}_wall_shear_N"]) <= cone
 
 
 def test_the_columns_mean_vertical_stress_two_ways(janssen_column):
