@@ -261,6 +261,25 @@ def reduce_steps(
     return pd.concat(frames, ignore_index=True)
 
 
+def realization_curves(
+    steps: str | Path | pa.Table | pd.DataFrame,
+    case: str,
+    realizations: Iterable[int],
+    grid: np.ndarray,
+    quantities: Iterable[str],
+) -> dict[int, np.ndarray]:
+    """Each listed realization's quantities on ``grid``, as :func:`reduce_steps` averages them:
+    ``{realization: array (len(grid), len(quantities))}`` (for paired comparisons, where the
+    spread of a difference between two runs of the same realizations is wanted)."""
+    quantities = list(quantities)
+    wanted = set(int(r) for r in realizations)
+    out = {}
+    for r, rows in _realization_groups(_dataset(steps), case, ["step", "compaction_degree", *quantities]):
+        if r in wanted:
+            out[r] = _curve_on_grid(rows, grid, quantities)
+    return out
+
+
 def _empty_dtype(column: str) -> str:
     return {"case": "object", "n": "int64"}.get(column, "float64")
 

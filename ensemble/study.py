@@ -22,6 +22,11 @@ Definitions (also in docs/performance.md, "Studies")
     ``e(x) = |p_dt(x) - p_ref(x)| / max |p_ref|`` (``vertical_pressure_rel_err_max`` / ``_rms``).
     A pointwise relative error would divide by ~0 before the piston meets the packing; the peak
     is where the pressure is known best and the scale a user reads the curve at.
+    *Paired standard error* (``<q>_err_se``, ``vertical_pressure_rel_err_se``): at the grid point
+    of each largest error, ``std_r(q_dt,r - q_ref,r) / sqrt(n)`` over the realizations compared
+    (:func:`paired_sems`): any change of the solver's path moves a realization by a few %, so an
+    error is only resolved against the tolerance when it is more than ``RESOLVED_SE`` (2) of these
+    from it.
     *Within tolerance* (``within_tolerance``): every ``*_err_max`` of the shares and k0 at most
     :attr:`Tolerance.share` (0.01) and ``vertical_pressure_rel_err_max`` at most
     :attr:`Tolerance.pressure_rel` (1 %), and the same for every finer dt of the ladder (so one
@@ -34,7 +39,10 @@ Definitions (also in docs/performance.md, "Studies")
     :func:`ensemble.reducer.reduce_steps`. ``sem`` within tolerance: at most ``share`` for the
     shares and k0, at most ``pressure_rel |mean|`` for the pressure (``sem_rel``).
     *Recommendation*: the largest dt within tolerance and the smallest n whose standard errors are
-    within tolerance, with their cost ``wall_per_realization_s(dt) n``; when no n of the ladder
+    within tolerance, with their cost ``wall_per_realization_s(dt) n``. When no rung is within, it
+    says whether some rung's excess is unresolved (all within ``RESOLVED_SE`` paired standard
+    errors: more realizations would tell, about ``n (2 se / excess)^2``) or every rung is resolved
+    outside (then finer rungs are the advice); when no n of the ladder
     qualifies, ``n_estimate = ceil(max_q (std_q / tol_q)^2)`` from the largest n (the 1/sqrt(n)
     law, an extrapolation).
 """
@@ -55,7 +63,7 @@ import pandas as pd
 from ensemble import io
 from ensemble.config import Config, ConfigError, apply_overrides
 from ensemble.realization import simulate_realization
-from ensemble.reducer import reduce_steps
+from ensemble.reducer import realization_curves, reduce_steps
 from ensemble.runner import EnsembleResult, plan_cases, run_ensemble
 from ensemble.tables import (
     PRESSURE_QUANTITY,
@@ -88,10 +96,14 @@ __all__ = [
 # The default ladder: the config's dt times these (2.5 decades; the last, finest, is the reference).
 DT_FACTORS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
 _ERROR_COLUMNS = [
-    *(f"{q}_err_{s}" for q in SHARE_QUANTITIES for s in ("max", "rms")),
+    *(f"{q}_err_{s}" for q in SHARE_QUANTITIES for s in ("max", "rms", "se")),
     "vertical_pressure_rel_err_max",
     "vertical_pressure_rel_err_rms",
+    "vertical_pressure_rel_err_se",
 ]
+# a rung's excess over the tolerance is resolved when it is more than this many paired standard
+# errors (recommend: below it, more realizations, not finer rungs, are what would tell)
+RESOLVED_SE = 2.0
 
 
 @dataclass(frozen=True)
@@ -196,7 +208,10 @@ def _stats(e: np.ndarray) -> tuple[float, float]:
 
 
 def curve_errors(
-    reference: pd.DataFrame, other: pd.DataFrame, tolerance: Tolerance = Tolerance()
+    reference: pd.DataFrame,
+    other: pd.DataFrame,
+    tolerance: Tolerance = Tolerance(),
+    paired_sem: dict[str, np.ndarray] | None = None,
 ) -> dict[str, float]:
     """Errors of the mean curves of ``other`` against ``reference`` (module docstring).
 
@@ -207,12 +222,18 @@ def curve_errors(
         ``<q>_mean`` for the shares, k0 and the vertical pressure.
     tolerance : Tolerance
         Only ``pressure_floor`` is used here (where k0 is compared).
+    paired_sem : mapping of quantity to array, optional
+        The standard error of the paired difference ``other - reference`` over the realizations,
+        on the reference's grid (:func:`paired_sems`).
 
     Returns
     -------
     dict
         ``<q>_err_max``, ``<q>_err_rms`` for the shares and k0, ``vertical_pressure_rel_err_max``
         and ``_rms``, and ``degree_max``, the end of the common grid. NaN when they share no point.
+        ``<q>_err_se`` and ``vertical_pressure_rel_err_se``: the paired standard error at the
+        grid point of the largest error (the pressure's relative to the peak; NaN without
+        ``paired_sem``).
     """
     x_ref = reference["compaction_degree"].to_numpy(float)
     x = other["compaction_degree"].to_numpy(float)
@@ -234,15 +255,49 @@ def curve_errors(
     loaded = (
         np.abs(p_ref) >= tolerance.pressure_floor * peak if peak > 0 else np.zeros_like(grid, bool)
     )
+    def sem_at_max(e: np.ndarray, q: str, where: np.ndarray | None = None) -> float:
+        if paired_sem is None or q not in paired_sem or not np.isfinite(e).any():
+            return math.nan
+        sem = np.asarray(paired_sem[q], float)[keep]
+        if where is not None:
+            sem = sem[where]
+        return float(sem[int(np.nanargmax(e))])
+
     for q in SHARE_QUANTITIES:
         e = np.abs(on_grid(other, x, q) - on_grid(reference, x_ref, q))
-        if q == "k0":
-            e = e[loaded]
+        where = loaded if q == "k0" else None
+        if where is not None:
+            e = e[where]
         out[f"{q}_err_max"], out[f"{q}_err_rms"] = _stats(e)
+        out[f"{q}_err_se"] = sem_at_max(e, q, where) if len(e) else math.nan
     if peak > 0:
         e = np.abs(on_grid(other, x, PRESSURE_QUANTITY) - p_ref) / peak
         out["vertical_pressure_rel_err_max"], out["vertical_pressure_rel_err_rms"] = _stats(e)
+        out["vertical_pressure_rel_err_se"] = sem_at_max(e, PRESSURE_QUANTITY) / peak
     return out
+
+
+def paired_sems(
+    steps_ref: Path | str,
+    steps_other: Path | str,
+    case: str,
+    realizations: Sequence[int],
+    grid: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The standard error of the paired difference ``other - reference`` of each quantity on
+    ``grid``: ``std_r(q_other,r - q_ref,r) / sqrt(n)`` (ddof 1) over the realizations run at both
+    (the same seeds: what differs is the solver's path and its discretisation error), with the
+    realizations' curves put on the grid as :func:`ensemble.reducer.reduce_steps` puts them.
+    NaN with fewer than two realizations."""
+    quantities = [*SHARE_QUANTITIES, PRESSURE_QUANTITY]
+    ref = realization_curves(steps_ref, case, realizations, grid, quantities)
+    other = realization_curves(steps_other, case, realizations, grid, quantities)
+    both = sorted(set(ref) & set(other))
+    if len(both) < 2:
+        return {q: np.full(len(grid), math.nan) for q in quantities}
+    diff = np.stack([other[r] - ref[r] for r in both])  # (n, grid, quantity)
+    sem = diff.std(axis=0, ddof=1) / math.sqrt(len(both))
+    return {q: sem[:, j] for j, q in enumerate(quantities)}
 
 
 def _within(row: pd.Series | dict, tolerance: Tolerance) -> bool:
@@ -336,7 +391,9 @@ def error_table(
                 "wall_per_realization_s": float(wall.mean()) if len(wall) else math.nan,
             }
             if len(means[dt]) and len(means[ref_dt]):
-                row.update(curve_errors(means[ref_dt], means[dt], tolerance))
+                grid = means[ref_dt]["compaction_degree"].to_numpy(float)
+                sems = paired_sems(rungs[ref_dt][0], rungs[dt][0], case, sorted(common), grid)
+                row.update(curve_errors(means[ref_dt], means[dt], tolerance, sems))
             else:
                 row.update(dict.fromkeys([*_ERROR_COLUMNS, "degree_max"], math.nan))
             row["max_residual"] = _max_or_nan(runs["max_residual"])
@@ -428,6 +485,29 @@ def standard_error_table(
 # ---------------------------------------------------------------------------------------------
 # Recommendation
 # ---------------------------------------------------------------------------------------------
+def _unresolved(group: pd.DataFrame, tolerance: Tolerance) -> list[tuple[str, float]]:
+    """The rungs of one case (not the reference) whose every error over the tolerance exceeds it
+    by at most RESOLVED_SE paired standard errors, with the realizations that would resolve the
+    largest such excess (``n (RESOLVED_SE se / excess)^2``, the 1/sqrt(n) law): ``(label, n)``."""
+    out = []
+    for _, row in group.iterrows():
+        if row["reference"]:
+            continue
+        checks = [(row[f"{q}_err_max"], row.get(f"{q}_err_se", math.nan), tolerance.share)
+                  for q in SHARE_QUANTITIES]  # fmt: skip
+        checks.append((row["vertical_pressure_rel_err_max"], row.get("vertical_pressure_rel_err_se", math.nan),
+                       tolerance.pressure_rel))  # fmt: skip
+        over = [(err - tol, se) for err, se, tol in checks if np.isfinite(err) and err > tol]
+        if not over or not all(np.isfinite(se) and excess <= RESOLVED_SE * se for excess, se in over):
+            continue
+        n = int(row["compared"])
+        need = max(n * (RESOLVED_SE * se / excess) ** 2 if excess > 0 else math.inf for excess, se in over)
+        label = (f"dt = {row['dt_s']:g} s" if row["mode"] == "fixed"
+                 else f"step_tolerance = {row['step_tolerance']:g}")  # fmt: skip
+        out.append((label, math.ceil(need) if np.isfinite(need) else math.inf))
+    return out
+
+
 def recommend(
     study: pd.DataFrame, ensemble_table: pd.DataFrame, tolerance: Tolerance = Tolerance()
 ) -> list[Recommendation]:
@@ -472,12 +552,30 @@ def recommend(
         label = f"case {case!r}: " if case else ""
         lines = []
         if pick is None:
-            lines.append(
+            first = (
                 f"{label}no dt coarser than the reference {ref_dt:g} s"
                 + (" and no adaptive tolerance" if (group["mode"] == "adaptive").any() else "")
                 + f" stays within tolerance (shares and k0 within {share}, vertical pressure "
-                f"within {prel} of its peak); refine the ladder below the reference to check it"
+                f"within {prel} of its peak)"
             )
+            unresolved = _unresolved(group, tolerance)
+            if unresolved:
+                names, need = zip(*unresolved, strict=True)
+                compared = int(group["compared"].max())
+                more = max(need)
+                est = f"; about n = {more} would resolve {'it' if len(names) == 1 else 'them all'}" if np.isfinite(more) else ""
+                lines.append(
+                    f"{first}, but {', '.join(names)} exceed{'s' if len(names) == 1 else ''} it by "
+                    f"less than {RESOLVED_SE:g} paired standard errors: {compared} realizations do "
+                    f"not tell whether {'it is' if len(names) == 1 else 'they are'} within (the "
+                    f"paired standard error falls as 1/sqrt(n){est})"
+                )
+            else:
+                lines.append(
+                    f"{first}, each by more than {RESOLVED_SE:g} paired standard errors; refine "
+                    f"the ladder (smaller dt, tighter compaction.step_tolerance) toward the "
+                    f"reference"
+                )
         elif pick["mode"] == "fixed":
             lines.append(
                 f"{label}dt = {dt:g} s ({pick['steps']} steps, {pick['wall_per_realization_s']:.3g} s "
@@ -736,6 +834,15 @@ def format_study(result: StudyResult) -> str:
         for _, row in group[~group["reference"]].iterrows():
             errs = [row[f"{q}_err_rms"] for q in SHARE_QUANTITIES]
             errs.append(row["vertical_pressure_rel_err_rms"])
+            lines.append(f"{rung_label(row):>11} " + " ".join(f"{_fmt(e):>7}" for e in errs))
+        lines.append(
+            "Paired standard error of those max errors (at their grid points; an error within "
+            f"{RESOLVED_SE:g} of them of the tolerance is not resolved by these realizations):"
+        )
+        lines.append(f"{'rung':>11} " + " ".join(f"{_SHORT[q]:>7}" for q in SE_QUANTITIES))
+        for _, row in group[~group["reference"]].iterrows():
+            errs = [row.get(f"{q}_err_se", math.nan) for q in SHARE_QUANTITIES]
+            errs.append(row.get("vertical_pressure_rel_err_se", math.nan))
             lines.append(f"{rung_label(row):>11} " + " ".join(f"{_fmt(e):>7}" for e in errs))
     ens = result.ensemble
     if len(ens):

@@ -341,6 +341,10 @@ def test_none_qualifies_is_said_and_the_study_resumes(linear_study):
     (rec,) = result.recommendations
     assert rec.dt_s is None and rec.n is None
     assert "no dt coarser than the reference" in rec.text
+    # the stand-in's noise is the same at every dt (same seeds): the paired standard error is
+    # round-off, every excess is resolved, and finer rungs are the advice
+    assert (result.study.loc[~result.study["reference"], "frac_binder_err_se"] < 1e-12).all()
+    assert "each by more than 2 paired standard errors; refine the ladder" in rec.text
     assert "no n up to 8" in rec.text
     # The 1/sqrt(n) estimate from n = 8: the worst (std / tol)^2.
     sem8 = expected_standard_errors(8, DTS[-1])
@@ -475,3 +479,39 @@ def test_ensemble_dt_picks_the_rung_of_the_standard_error(tmp_path):
     assert rows.loc["vertical_pressure_MPa", "sem_rel"] == pytest.approx(
         want["vertical_pressure_MPa"], rel=1e-9
     )
+
+
+SIGMA_PATH = 0.05  # the binder share's noise that differs from dt to dt (a solver path's)
+
+
+def path_noise_realization(cfg, seed, case="", realization=0):
+    """The stand-in with a noise on the binder share drawn from (seed, dt): what a change of the
+    solver's path does to a realization (docs/performance.md), which the pairing does not cancel."""
+    res = linear_realization(cfg, seed, case, realization)
+    z = np.random.default_rng([seed, int(round(1e6 * cfg.compaction.dt_s))]).standard_normal()
+    res.steps["frac_binder"] += SIGMA_PATH * z
+    res.steps["frac_none"] -= SIGMA_PATH * z
+    return res
+
+
+def test_an_excess_within_its_paired_noise_asks_for_realizations_not_finer_rungs(tmp_path):
+    """With a path noise of 0.05 on the binder share and 8 realizations, the paired standard error
+    of a rung's binder error is 0.05 std(z_dt - z_ref) / sqrt(8) (exact from the seeds; the noise
+    is constant along the curve, so it is the same at every grid point). The rungs whose excess
+    over the 0.01 tolerance is within two of those are said to be unresolved, with the n that
+    would resolve them, instead of the advice to refine the ladder."""
+    result = run_study(base_config(), tmp_path, dts=DTS, sizes=[8],
+                       realization_fn=path_noise_realization, plot=False)  # fmt: skip
+    study = result.study.set_index("dt_s")
+    seeds = [realization_seed(7, "", r) for r in range(8)]
+
+    def z(dt):
+        return np.array([np.random.default_rng([sd, int(round(1e6 * dt))]).standard_normal() for sd in seeds])
+
+    for dt in DTS[:-1]:
+        want = SIGMA_PATH * (z(dt) - z(DTS[-1])).std(ddof=1) / math.sqrt(8)
+        assert study.loc[dt, "frac_binder_err_se"] == pytest.approx(want, rel=1e-9)
+    (rec,) = result.recommendations
+    assert rec.dt_s is None
+    assert "paired standard errors: 8 realizations do not tell" in rec.text
+    assert "refine the ladder" not in rec.text
