@@ -560,15 +560,17 @@ def recommend(
             )
             unresolved = _unresolved(group, tolerance)
             if unresolved:
-                names, need = zip(*unresolved, strict=True)
                 compared = int(group["compared"].max())
-                more = max(need)
-                est = f"; about n = {more} would resolve {'it' if len(names) == 1 else 'them all'}" if np.isfinite(more) else ""
+                named = ", ".join(
+                    f"{name} (about n = {need:,} would resolve it)" if np.isfinite(need) else name
+                    for name, need in unresolved
+                )
+                one = len(unresolved) == 1
                 lines.append(
-                    f"{first}, but {', '.join(names)} exceed{'s' if len(names) == 1 else ''} it by "
-                    f"less than {RESOLVED_SE:g} paired standard errors: {compared} realizations do "
-                    f"not tell whether {'it is' if len(names) == 1 else 'they are'} within (the "
-                    f"paired standard error falls as 1/sqrt(n){est})"
+                    f"{first}, but {named} exceed{'s' if one else ''} it by less than "
+                    f"{RESOLVED_SE:g} paired standard errors: {compared} realizations do not tell "
+                    f"whether {'it is' if one else 'they are'} within (the paired standard error "
+                    f"falls as 1/sqrt(n))"
                 )
             else:
                 lines.append(
