@@ -269,7 +269,7 @@ def curve_errors(
         if where is not None:
             e = e[where]
         out[f"{q}_err_max"], out[f"{q}_err_rms"] = _stats(e)
-        out[f"{q}_err_se"] = sem_at_max(e, q, where) if len(e) else math.nan
+        out[f"{q}_err_se"] = sem_at_max(e, q, where)
     if peak > 0:
         e = np.abs(on_grid(other, x, PRESSURE_QUANTITY) - p_ref) / peak
         out["vertical_pressure_rel_err_max"], out["vertical_pressure_rel_err_rms"] = _stats(e)
@@ -277,27 +277,29 @@ def curve_errors(
     return out
 
 
+# the quantities whose paired standard errors the study reports (curve_errors)
+_PAIRED_QUANTITIES = [*SHARE_QUANTITIES, PRESSURE_QUANTITY]
+
+
 def paired_sems(
-    steps_ref: Path | str,
+    ref: dict[int, np.ndarray],
     steps_other: Path | str,
     case: str,
-    realizations: Sequence[int],
     grid: np.ndarray,
 ) -> dict[str, np.ndarray]:
     """The standard error of the paired difference ``other - reference`` of each quantity on
     ``grid``: ``std_r(q_other,r - q_ref,r) / sqrt(n)`` (ddof 1) over the realizations run at both
-    (the same seeds: what differs is the solver's path and its discretisation error), with the
-    realizations' curves put on the grid as :func:`ensemble.reducer.reduce_steps` puts them.
-    NaN with fewer than two realizations."""
-    quantities = [*SHARE_QUANTITIES, PRESSURE_QUANTITY]
-    ref = realization_curves(steps_ref, case, realizations, grid, quantities)
-    other = realization_curves(steps_other, case, realizations, grid, quantities)
+    (the same seeds: what differs is the solver's path and its discretisation error). ``ref``:
+    the reference's curves on ``grid`` (:func:`ensemble.reducer.realization_curves` of
+    ``_PAIRED_QUANTITIES``, read once for every rung); the other rung's are put on the grid the same
+    way. NaN with fewer than two realizations."""
+    other = realization_curves(steps_other, case, ref, grid, _PAIRED_QUANTITIES)
     both = sorted(set(ref) & set(other))
     if len(both) < 2:
-        return {q: np.full(len(grid), math.nan) for q in quantities}
+        return {q: np.full(len(grid), math.nan) for q in _PAIRED_QUANTITIES}
     diff = np.stack([other[r] - ref[r] for r in both])  # (n, grid, quantity)
     sem = diff.std(axis=0, ddof=1) / math.sqrt(len(both))
-    return {q: sem[:, j] for j, q in enumerate(quantities)}
+    return {q: sem[:, j] for j, q in enumerate(_PAIRED_QUANTITIES)}
 
 
 def _within(row: pd.Series | dict, tolerance: Tolerance) -> bool:
@@ -360,6 +362,7 @@ def error_table(
             set.intersection(*(ok_sets[dt][case] for dt in alive)) if ref_dt in alive else set()
         )
         means: dict[float, pd.DataFrame] = {}
+        ref_curves: dict[int, np.ndarray] = {}  # the reference's realizations, for paired_sems
         for dt in dts:
             steps_path, _ = rungs[dt]
             if common and dt in alive:
@@ -391,8 +394,13 @@ def error_table(
                 "wall_per_realization_s": float(wall.mean()) if len(wall) else math.nan,
             }
             if len(means[dt]) and len(means[ref_dt]):
-                grid = means[ref_dt]["compaction_degree"].to_numpy(float)
-                sems = paired_sems(rungs[ref_dt][0], rungs[dt][0], case, sorted(common), grid)
+                sems = None  # the reference against itself: no paired difference
+                if dt != ref_dt:
+                    grid = means[ref_dt]["compaction_degree"].to_numpy(float)
+                    if not ref_curves:
+                        ref_curves = realization_curves(rungs[ref_dt][0], case, common, grid,
+                                                        _PAIRED_QUANTITIES)  # fmt: skip
+                    sems = paired_sems(ref_curves, rungs[dt][0], case, grid)
                 row.update(curve_errors(means[ref_dt], means[dt], tolerance, sems))
             else:
                 row.update(dict.fromkeys([*_ERROR_COLUMNS, "degree_max"], math.nan))
@@ -501,7 +509,7 @@ def _unresolved(group: pd.DataFrame, tolerance: Tolerance) -> list[tuple[str, fl
         if not over or not all(np.isfinite(se) and excess <= RESOLVED_SE * se for excess, se in over):
             continue
         n = int(row["compared"])
-        need = max(n * (RESOLVED_SE * se / excess) ** 2 if excess > 0 else math.inf for excess, se in over)
+        need = max(n * (RESOLVED_SE * se / excess) ** 2 for excess, se in over)  # excess > 0
         label = (f"dt = {row['dt_s']:g} s" if row["mode"] == "fixed"
                  else f"step_tolerance = {row['step_tolerance']:g}")  # fmt: skip
         out.append((label, math.ceil(need) if np.isfinite(need) else math.inf))
