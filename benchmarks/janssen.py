@@ -113,13 +113,14 @@ def measure(out: Path, cfg) -> pd.DataFrame:
         bars = end[(end.kind == "bar") & (end.realization == r)]
         syy, _, _ = mean_vertical_stress(cfg, p, bars)
         k_stress = n / h / syy
-        mobilised = shear / (2.0 * mu * n) if 0.0 < mu < np.inf else np.nan
+        coulomb = 0.0 < mu < np.inf
+        mobilised = shear / (2.0 * mu * n) if coulomb else np.nan
         rows.append({
             "realization": r, "status": "ok", "base_share": base / g, "K": k,
             "janssen": janssen_share(mu, k, h, w), "K_stress": k_stress,
             "janssen_stress": janssen_share(mu, k_stress, h, w),
             "mobilised": mobilised,
-            "janssen_mobilised": janssen_share(mobilised * mu, k_stress, h, w) if 0.0 < mu < np.inf else np.nan,
+            "janssen_mobilised": janssen_share(mobilised * mu, k_stress, h, w) if coulomb else np.nan,
             "balance": (base + shear) / g - 1.0,
         })  # fmt: skip
     return pd.DataFrame(rows)
@@ -137,13 +138,14 @@ def main() -> None:
     args = ap.parse_args()
     base = load_config(CONFIG)
     speeds = [float(v) for v in args.side_velocities.split(",")]
+    laws = args.laws.split(",")
     if args.duration is not None:  # the piston (1e-4 mm/s, clear of the column) sets the clock
         base = apply_overrides(base, {"compaction.displacement_mm": base.compaction.velocity_mm_s * args.duration})
     end = base.compaction.displacement_mm / base.scene.height_mm
     table = []
     for v in speeds:
         for name, law, mu in LAWS:
-            if name.replace(" ", "") not in args.laws.split(","):
+            if name.replace(" ", "") not in laws:
                 continue
             if law == "smooth" and v != speeds[0]:
                 continue  # smooth walls hold nothing along their planes: the same run
@@ -171,7 +173,7 @@ def main() -> None:
     t = pd.DataFrame(table)
     with pd.option_context("display.width", 250):
         print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-    if len(args.laws.split(",")) < len(LAWS):
+    if len(laws) < len(LAWS):
         print("no figure: a subset of the laws ran")
         return
     plot(t, args.duration if args.duration is not None else base.compaction.displacement_mm

@@ -672,22 +672,28 @@ def expand_sweep(cfg: Config) -> list[tuple[dict[str, Any], Config]]:
     return cases
 
 
-# keys of [walls] that act only on a Coulomb wall: a scene without one leaves them out of the
-# resolved config (and its hash) whatever their value, as they change nothing in its tables
-_COULOMB_ONLY = ("slide_reversal",)
+def _runs_as(walls: WallsConfig, surface: str) -> str:
+    """The law a surface runs: its own, but ``"friction"`` with mu = 0 runs as ``"smooth"``
+    (ensemble.compaction.wall_laws)."""
+    law = getattr(walls, surface)
+    return "smooth" if law == "friction" and getattr(walls, f"{surface}_friction") == 0.0 else law
 
 
 def has_coulomb_walls(walls: WallsConfig) -> bool:
-    """Whether a surface runs Coulomb's law: ``"friction"`` with mu > 0 (mu = 0 runs as smooth,
-    ensemble.compaction.wall_laws)."""
-    return any(getattr(walls, s) == "friction" and getattr(walls, f"{s}_friction") > 0.0
-               for s in ("side", "floor", "piston"))  # fmt: skip
+    """Whether a surface runs Coulomb's law (``"friction"`` with mu > 0)."""
+    return any(_runs_as(walls, s) == "friction" for s in ("side", "floor", "piston"))
 
 
 def has_gripping_sides(walls: WallsConfig) -> bool:
     """Whether the side walls hold anything along their planes (``"fixed"``, or ``"friction"``
     with mu > 0): only those feel ``walls.side_velocity_mm_s``."""
-    return walls.side == "fixed" or (walls.side == "friction" and walls.side_friction > 0.0)
+    return _runs_as(walls, "side") != "smooth"
+
+
+# keys of [walls] that act only where the scene's walls read them: a scene whose walls do not
+# leaves them out of the resolved config (and its hash) whatever their value, as they change
+# nothing in its tables
+_READ_ONLY_WHERE = {"slide_reversal": has_coulomb_walls, "side_velocity_mm_s": has_gripping_sides}
 
 
 def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
@@ -701,8 +707,7 @@ def config_to_dict(cfg: Config, with_sweep: bool = True) -> dict[str, Any]:
             for k, v in dataclasses.asdict(sec).items()
             if v is not None
             and not ((f.name, k) in _OMITTED_AT_DEFAULT and v == _OMITTED_AT_DEFAULT[(f.name, k)])
-            and not (f.name == "walls" and k in _COULOMB_ONLY and not has_coulomb_walls(sec))
-            and not (f.name == "walls" and k == "side_velocity_mm_s" and not has_gripping_sides(sec))
+            and not (f.name == "walls" and k in _READ_ONLY_WHERE and not _READ_ONLY_WHERE[k](sec))
         }
         if table:  # a section all of whose keys are left out at their defaults goes too
             out[f.name] = table
