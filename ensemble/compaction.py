@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError
+from ensemble.config import MAX_STEP_RADIUS, Config, ConfigError, surface_law
 from ensemble.errors import Jammed, SimulationError
 from ensemble.lattice import Triangulation, repair, triangulate
 from ensemble.particles import Packing
@@ -91,10 +91,8 @@ def wall_laws(cfg: Config) -> tuple[tuple[int, ...], tuple[float, ...], tuple[fl
     w = cfg.walls
     laws, mus = [], []
     for surface in WALL_SURFACES:
-        law = R.WALL_LAWS[getattr(w, surface)]
+        law = R.WALL_LAWS[surface_law(w, surface)]  # friction with mu = 0 runs as smooth
         mu = float(getattr(w, f"{surface}_friction"))
-        if law == R.FRICTION and mu == 0.0:
-            law = R.SMOOTH
         laws.append(law)
         mus.append(mu if law == R.FRICTION else 0.0)
     drags = tuple(float(w.slide_drag_N_s_per_mm) if law == R.FRICTION else 0.0 for law in laws)

@@ -672,7 +672,7 @@ def expand_sweep(cfg: Config) -> list[tuple[dict[str, Any], Config]]:
     return cases
 
 
-def _runs_as(walls: WallsConfig, surface: str) -> str:
+def surface_law(walls: WallsConfig, surface: str) -> str:
     """The law a surface runs: its own, but ``"friction"`` with mu = 0 runs as ``"smooth"``
     (ensemble.compaction.wall_laws)."""
     law = getattr(walls, surface)
@@ -681,13 +681,13 @@ def _runs_as(walls: WallsConfig, surface: str) -> str:
 
 def has_coulomb_walls(walls: WallsConfig) -> bool:
     """Whether a surface runs Coulomb's law (``"friction"`` with mu > 0)."""
-    return any(_runs_as(walls, s) == "friction" for s in ("side", "floor", "piston"))
+    return any(surface_law(walls, s) == "friction" for s in ("side", "floor", "piston"))
 
 
 def has_gripping_sides(walls: WallsConfig) -> bool:
     """Whether the side walls hold anything along their planes (``"fixed"``, or ``"friction"``
     with mu > 0): only those feel ``walls.side_velocity_mm_s``."""
-    return _runs_as(walls, "side") != "smooth"
+    return surface_law(walls, "side") != "smooth"
 
 
 # keys of [walls] that act only where the scene's walls read them: a scene whose walls do not
