@@ -2,10 +2,13 @@
 
     python benchmarks/janssen.py [--realizations 4] [--jobs 2] [--out results/janssen-study]
                                  [--side-velocities 0,1] [--duration 3] [--laws mu0.2,fixed]
+                                 [--mus 0.2,0.5,1.0] [--set scene.height_mm=40 ...]
 
-Runs the column with smooth side walls, Coulomb side walls of mu = 0.2, 0.5, 1.0 and fixed side
-walls (the same seeds for each), and prints per law, as mean ± standard error over the
-realizations at the last step. With ``--side-velocities`` the gripping side walls (Coulomb and
+Runs the column with smooth side walls, Coulomb side walls of mu = 0.2, 0.5, 1.0 (``--mus``) and
+fixed side walls (the same seeds for each), and prints per law, as mean ± standard error over the
+realizations at the last step. ``--set KEY=VALUE`` changes the column as ``ensemble run --set``
+does (a taller or wider column: ``scene.height_mm``, ``scene.width_mm``); the walls' law and mu
+are the script's. With ``--side-velocities`` the gripping side walls (Coulomb and
 fixed) also run moving up along their planes at each speed [mm/s] (``walls.side_velocity_mm_s``:
 the column made to slide down its walls, as Janssen's law assumes), for ``--duration`` seconds
 (the config's 1 s when 0 is the only speed); the smooth walls do not feel it and run once.
@@ -27,8 +30,10 @@ the column made to slide down its walls, as Janssen's law assumes), for ``--dura
   shape of his pressure profile, as the share is ``1 - (wall shear) / G`` whatever the profile);
 - ``balance``: ``(base + wall shear) / G - 1``.
 
-It draws ``docs/figures/validation/janssen/base-share.png``. Finished realizations in ``--out``
-are reused (``ensemble run`` resumes).
+It draws ``docs/figures/validation/janssen/base-share.png`` when every law of the defaults ran on
+the shipped column, and ``OUT/base-share.png`` for another column or other mu. Finished
+realizations in ``--out`` are reused (``ensemble run`` resumes); give another ``--out`` for another
+column.
 """
 
 from __future__ import annotations
@@ -40,13 +45,21 @@ import numpy as np
 import pandas as pd
 
 from ensemble.compaction import particle_weights_N
-from ensemble.config import apply_overrides, load_config
+from ensemble.config import ConfigError, apply_overrides, load_config, parse_override
 from ensemble.runner import run_ensemble
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "janssen.toml"
-LAWS = [("smooth", "smooth", 0.0), ("mu 0.2", "friction", 0.2), ("mu 0.5", "friction", 0.5),
-        ("mu 1.0", "friction", 1.0), ("fixed", "fixed", np.inf)]  # fmt: skip
+MUS = (0.2, 0.5, 1.0)  # the Coulomb side walls of the defaults
+
+
+def laws_for(mus) -> list[tuple[str, str, float]]:
+    """(name, side-wall law, mu): smooth, Coulomb at each mu, fixed."""
+    return [("smooth", "smooth", 0.0), *((f"mu {float(m)}", "friction", float(m)) for m in mus),
+            ("fixed", "fixed", np.inf)]  # fmt: skip
+
+
+LAWS = laws_for(MUS)
 FIGURE = ROOT / "docs" / "figures" / "validation" / "janssen" / "base-share.png"
 
 
@@ -133,18 +146,36 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "janssen-study")
     ap.add_argument("--side-velocities", default="0", help="comma-separated speeds [mm/s] (+ up)")
     ap.add_argument("--duration", type=float, default=None, help="seconds (default: the config's)")
-    ap.add_argument("--laws", default=",".join(n.replace(" ", "") for n, _, _ in LAWS),
-                    help="comma-separated subset of the laws (default: all)")  # fmt: skip
+    ap.add_argument("--mus", default=",".join(f"{m:g}" for m in MUS),
+                    help="comma-separated mu of the Coulomb side walls (default: 0.2,0.5,1.0)")  # fmt: skip
+    ap.add_argument("--laws", default=None,
+                    help="comma-separated subset of the laws, e.g. smooth,mu0.5,fixed (default: all)")  # fmt: skip
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of configs/janssen.toml, e.g. scene.height_mm=40 (repeatable)")  # fmt: skip
     args = ap.parse_args()
-    base = load_config(CONFIG)
+    try:
+        mus = [float(m) for m in args.mus.split(",") if m.strip()]
+    except ValueError:
+        ap.error(f"--mus = {args.mus!r}: must be comma-separated numbers")
+    if not mus or not all(np.isfinite(m) and m > 0.0 for m in mus):
+        ap.error(f"--mus = {args.mus!r}: every mu must be positive and finite")
+    all_laws = laws_for(mus)
+    names = [n.replace(" ", "") for n, _, _ in all_laws]
+    laws = names if args.laws is None else [w.strip() for w in args.laws.split(",") if w.strip()]
+    unknown = sorted(set(laws) - set(names))
+    if unknown:
+        ap.error(f"--laws: unknown law(s) {', '.join(unknown)}; choose from {', '.join(names)}")
+    try:
+        base = load_config(CONFIG, dict(parse_override(o) for o in args.overrides))
+    except ConfigError as exc:
+        ap.error(str(exc))
     speeds = [float(v) for v in args.side_velocities.split(",")]
-    laws = args.laws.split(",")
     if args.duration is not None:  # the piston (1e-4 mm/s, clear of the column) sets the clock
         base = apply_overrides(base, {"compaction.displacement_mm": base.compaction.velocity_mm_s * args.duration})
     end = base.compaction.displacement_mm / base.scene.height_mm
     table = []
     for v in speeds:
-        for name, law, mu in LAWS:
+        for name, law, mu in all_laws:
             if name.replace(" ", "") not in laws:
                 continue
             if law == "smooth" and v != speeds[0]:
@@ -173,14 +204,15 @@ def main() -> None:
     t = pd.DataFrame(table)
     with pd.option_context("display.width", 250):
         print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-    if len(laws) < len(LAWS):
+    if len(laws) < len(all_laws):
         print("no figure: a subset of the laws ran")
         return
+    shipped = not args.overrides and mus == list(MUS)
     plot(t, args.duration if args.duration is not None else base.compaction.displacement_mm
-         / base.compaction.velocity_mm_s)  # fmt: skip
+         / base.compaction.velocity_mm_s, base, FIGURE if shipped else args.out / "base-share.png")  # fmt: skip
 
 
-def plot(t: pd.DataFrame, duration_s: float) -> None:
+def plot(t: pd.DataFrame, duration_s: float, cfg, figure: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -212,12 +244,13 @@ def plot(t: pd.DataFrame, duration_s: float) -> None:
         ax.set_xlabel("side-wall friction coefficient mu (labels: friction mobilised)")
         ax.set_ylim(0.0, 1.05)
         walls = "standing side walls" if v == 0.0 else f"side walls moving up {v:g} mm/s for {duration_s:g} s"
-        ax.set_title(f"Column 20 x 80 mm under its own weight: {walls}", fontsize=9)
+        ax.set_title(f"Column {cfg.scene.width_mm:g} x {cfg.scene.height_mm:g} mm under its own weight: {walls}",
+                     fontsize=9)  # fmt: skip
         ax.legend(fontsize=7, loc="lower left")
     axes[0][0].set_ylabel("base load / weight")
-    FIGURE.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(FIGURE, dpi=120)
-    print(f"figure: {FIGURE.relative_to(ROOT)}")
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(figure, dpi=120)
+    print(f"figure: {figure}")
 
 
 if __name__ == "__main__":
