@@ -6,7 +6,8 @@ Reads a finished ``ensemble study`` (or ``benchmarks/adaptive.py``) directory, o
 rung, and compares every rung with the reference on the same realizations, record by record (the
 rungs record on the same compaction-degree grid, ``output.record_every``), from 0.5 % compaction
 as the study does. For each pressure it prints, as fractions of the peak of the reference's mean
-curve:
+curve (and for k0 and the binder share as absolute differences, k0 where the reference's mean
+vertical pressure is at least 1 % of its peak, as the study compares it):
 
 - ``mean``: the largest over the grid of the mean paired difference (the study's error) and its
   paired standard error there;
@@ -36,6 +37,8 @@ import pandas as pd
 from scipy import stats
 
 PRESSURES = ("vertical_pressure_MPa", "horizontal_pressure_MPa")
+SHARES = ("k0", "frac_binder")  # absolute differences (ensemble.study)
+PRESSURE_FLOOR = 0.01  # k0 is compared where the reference's vertical pressure is >= 1 % of its peak
 FROM_DEGREE = 0.005  # the study's grid starts at 0.5 % compaction (ensemble.study)
 TRIM = 0.05
 DROP = 0.8  # a record below this fraction of both neighbours is an isolated load drop
@@ -57,12 +60,14 @@ def drops(p: pd.DataFrame) -> pd.Series:
     return pd.Series((v[:, 1:-1] < DROP * low).sum(axis=1), index=p.index)
 
 
-def compare(ref: pd.DataFrame, other: pd.DataFrame) -> dict:
+def compare(ref: pd.DataFrame, other: pd.DataFrame, scale: float | None = None, where=None) -> dict:
+    """The paired differences ``other - ref``, over ``scale`` (default: the peak of ref's mean
+    curve), on the grid points ``where`` (default: all from FROM_DEGREE)."""
     common = ref.index.intersection(other.index)
     a, b = ref.loc[common], other.loc[common].reindex(columns=ref.columns)
-    peak = float(a.mean().abs().max())
+    peak = float(a.mean().abs().max()) if scale is None else scale
     d = (b - a) / peak
-    d = d.loc[:, d.columns >= FROM_DEGREE]
+    d = d.loc[:, (d.columns >= FROM_DEGREE) if where is None else where]
     mean = d.mean()
     se = d.std(ddof=1) / np.sqrt(len(d))
     trimmed = d.apply(lambda c: stats.trim_mean(c, TRIM))
@@ -98,20 +103,29 @@ def main() -> None:
         ap.error(f"--reference {ref!r}: not a rung of {args.study} ({', '.join(rungs)})")
     others = [n for n in rungs if n != ref]
     results = {}
-    for col in PRESSURES:
+    pressure = curves(args.study / ref, PRESSURES[0]).mean()
+    loaded = (pressure.index >= FROM_DEGREE) & (pressure.abs() >= PRESSURE_FLOOR * pressure.abs().max()).to_numpy()
+    for col in (*PRESSURES, *SHARES):
         a = curves(args.study / ref, col)
-        print(f"{col} against {ref} ({len(a)} realizations, {drops(a).mean():.2f} isolated drops each); "
-              "fractions of the reference's peak")  # fmt: skip
-        print("| rung | n | mean (± SE) | at degree | 5 % trimmed mean | median | drops / real. | paired drops | "
-              "largest single difference |")  # fmt: skip
-        print("|---|---|---|---|---|---|---|---|---|")
+        rel = col in PRESSURES
+        unit = "%" if rel else ""
+        x = 100.0 if rel else 1.0
+        fmt = ".2f" if rel else ".4f"
+        what = "fractions of the reference's peak" if rel else (
+            "absolute, where the vertical pressure is >= 1 % of its peak" if col == "k0" else "absolute")  # fmt: skip
+        print(f"{col} against {ref} ({len(a)} realizations" + (f", {drops(a).mean():.2f} isolated drops each" if rel
+              else "") + f"); {what}")  # fmt: skip
+        print("| rung | n | mean (± SE) | at degree | 5 % trimmed mean | median |"
+              + (" drops / real. | paired drops |" if rel else "") + " largest single difference |")  # fmt: skip
+        print("|---|---|---|---|---|---|" + ("---|---|" if rel else "") + "---|")
         for name in others:
-            c = compare(a, curves(args.study / name, col))
+            c = compare(a, curves(args.study / name, col), None if rel else 1.0, None if col != "k0" else loaded)
             results[col, name] = c
-            print(f"| {name} | {c['n']} | {100 * c['mean']:.2f} % ± {100 * c['mean_se']:.2f} | {c['at']:.3f} | "
-                  f"{100 * c['trimmed']:.2f} % | {100 * c['median']:.2f} % | {c['drops']:.2f} | "
-                  f"{c['drops_diff']:+.2f} ± {c['drops_diff_se']:.2f} | realization {c['largest_realization']}: "
-                  f"{100 * c['largest']:+.1f} % ({100 * c['largest_share']:.0f} % of the mean) |")  # fmt: skip
+            drop = f" {c['drops']:.2f} | {c['drops_diff']:+.2f} ± {c['drops_diff_se']:.2f} |" if rel else ""
+            print(f"| {name} | {c['n']} | {x * c['mean']:{fmt}}{unit} ± {x * c['mean_se']:{fmt}} | {c['at']:.3f} | "
+                  f"{x * c['trimmed']:{fmt}}{unit} | {x * c['median']:{fmt}}{unit} |{drop} realization "
+                  f"{c['largest_realization']}: {x * c['largest']:+{fmt}}{unit} "
+                  f"({100 * c['largest_share']:.0f} % of the mean) |")  # fmt: skip
         print()
     if args.show is not None and args.show not in others:
         ap.error(f"--show {args.show!r}: not a rung compared here ({', '.join(others)})")
