@@ -2,6 +2,7 @@
 
     python benchmarks/zero_failure.py [--out results/zero-failure] [--jobs 2] [--only ps4-1e-3,smoke-eta0]
     python benchmarks/zero_failure.py --check-only        # check what is in --out, run nothing
+    python benchmarks/zero_failure.py --extra --only none # cases the issue does not list (minutes)
 
 Each item is the command a user would type (``ensemble run`` or ``ensemble simulate``, the
 shipped config with ``--set``), run in a subprocess into ``OUT/<item>/`` (``ensemble run``
@@ -46,6 +47,37 @@ ITEMS: list[tuple[str, list[str]]] = [
     ("smoke-porosity0.5", ["run", SMOKE, "--realizations", "20", "--set", "packing.target_porosity=0.5"]),
     ("pervious-pc025", ["run", "configs/pervious-pc025.toml", "--realizations", "10", "--set", "compaction.dt_s=0.05"]),
     ("pervious-pc030", ["run", "configs/pervious-pc030.toml", "--realizations", "10", "--set", "compaction.dt_s=0.05"]),
+]  # fmt: skip
+JANSSEN = "configs/janssen.toml"
+FRENNING_PAIR = "configs/frenning-pair.toml"
+
+
+def _run(config: str, n: int, *sets: str) -> list[str]:
+    return ["run", config, "--realizations", str(n), *(a for s in sets for a in ("--set", s))]
+
+
+# --extra: cases the issue does not list (other wall laws, mu, column sizes, steps), a few
+# realizations each
+EXTRA: list[tuple[str, list[str]]] = [
+    ("x-smoke-side-mu0.3-floor-fixed", _run(SMOKE, 8, "walls.side=friction", "walls.side_friction=0.3", "walls.floor=fixed")),
+    ("x-smoke-all-mu0.8", _run(SMOKE, 8, "walls.side=friction", "walls.side_friction=0.8", "walls.floor=friction",
+                               "walls.floor_friction=0.8", "walls.piston=friction", "walls.piston_friction=0.8")),
+    ("x-smoke-adaptive", _run(SMOKE, 8, "compaction.adaptive=true", "compaction.dt_max_s=1e-2")),
+    ("x-smoke-selfweight-side-mu0.5", _run(SMOKE, 8, "compaction.self_weight=true", "walls.side=friction",
+                                           "walls.side_friction=0.5")),
+    ("x-smoke-dt5e-3", _run(SMOKE, 8, "compaction.dt_s=5e-3")),
+    ("x-smoke-porosity0.45-eta10", _run(SMOKE, 8, "packing.target_porosity=0.45", "materials.binder_viscosity_MPa_s=10.0")),
+    ("x-smoke-binder0.6", _run(SMOKE, 8, "binder.thickness_ratio=0.6")),
+    ("x-smoke-side-fixed-moving", _run(SMOKE, 8, "walls.side=fixed", "walls.side_velocity_mm_s=1.0")),
+    ("x-janssen-h40-mu0.3", _run(JANSSEN, 8, "scene.height_mm=40.0", "walls.side_friction=0.3")),
+    ("x-janssen-h120-mu0.8", _run(JANSSEN, 8, "scene.height_mm=120.0", "walls.side_friction=0.8")),
+    ("x-janssen-w30-mu0.1", _run(JANSSEN, 8, "scene.width_mm=30.0", "walls.side_friction=0.1")),
+    ("x-ps4-2e-3", _run(PS4, 4, "compaction.dt_s=2e-3")),
+    ("x-ps4-5e-4-fixed-walls", _run(PS4, 4, "compaction.dt_s=5e-4", "walls.side=fixed", "walls.floor=fixed",
+                                    "walls.piston=fixed")),
+    ("x-ps4-adaptive-side-mu0.5", _run(PS4, 4, "compaction.adaptive=true", "compaction.dt_s=1e-4",
+                                       "walls.side=friction", "walls.side_friction=0.5")),
+    ("x-frenning-pair", _run(FRENNING_PAIR, 4)),
 ]  # fmt: skip
 
 
@@ -104,14 +136,19 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--only", default=None, help=f"comma-separated items (default: all): {', '.join(n for n, _ in ITEMS)}")
     ap.add_argument("--check-only", action="store_true", help="check the outputs in --out, run nothing")
+    ap.add_argument("--extra", action="store_true", help="also the cases the issue does not list (x-...)")
     args = ap.parse_args()
+    items = ITEMS + (EXTRA if args.extra else [])
     names = [n for n, _ in ITEMS]
-    only = names if args.only is None else [w.strip() for w in args.only.split(",") if w.strip()]
+    only = names if args.only is None else [w.strip() for w in args.only.split(",") if w.strip() and w.strip() != "none"]
+    if args.extra:
+        names += [n for n, _ in EXTRA]
+        only += [n for n, _ in EXTRA]
     unknown = sorted(set(only) - set(names))
     if unknown:
         ap.error(f"--only: unknown item(s) {', '.join(unknown)}; choose from {', '.join(names)}")
     rows = []
-    for name, cmd in ITEMS:
+    for name, cmd in items:
         if name not in only:
             continue
         out = args.out / name
