@@ -242,7 +242,7 @@ def plot(t: pd.DataFrame, duration_s: float, cfg, figure: Path) -> None:
         for m, f, k in zip(mus, fric.mobilised, fric.base_share, strict=True):
             ax.annotate(f"{f:.2f}", (m, k), textcoords="offset points", xytext=(4, 6), fontsize=7)
         ax.set_xlabel("side-wall friction coefficient mu (labels: friction mobilised)")
-        ax.set_ylim(0.0, 1.05)
+        ax.set_ylim(0.0, max(1.05, float((here.base_share + here.base_share_se.fillna(0.0)).max()) + 0.05))
         walls = "standing side walls" if v == 0.0 else f"side walls moving up {v:g} mm/s for {duration_s:g} s"
         ax.set_title(f"Column {cfg.scene.width_mm:g} x {cfg.scene.height_mm:g} mm under its own weight: {walls}",
                      fontsize=9)  # fmt: skip
