@@ -5,7 +5,7 @@
 Reads a finished ``ensemble study`` (or ``benchmarks/adaptive.py``) directory, one subdirectory a
 rung, and compares every rung with the reference on the same realizations, record by record (the
 rungs record on the same compaction-degree grid, ``output.record_every``), from 0.5 % compaction
-as the study does. For each pressure it prints, as fractions of the peak of the reference's mean
+as benchmarks/adaptive.py compares them. For each pressure it prints, as fractions of the peak of the reference's mean
 curve (and for k0 and the binder share as absolute differences, k0 where the reference's mean
 vertical pressure is at least 1 % of its peak, as the study compares it):
 
@@ -34,12 +34,15 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from adaptive import GRID_START as FROM_DEGREE  # the grid benchmarks/adaptive.py compares on
 from scipy import stats
+
+from ensemble.study import Tolerance
+
+PRESSURE_FLOOR = Tolerance().pressure_floor  # k0 where the reference carries 1 % of its peak
 
 PRESSURES = ("vertical_pressure_MPa", "horizontal_pressure_MPa")
 SHARES = ("k0", "frac_binder")  # absolute differences (ensemble.study)
-PRESSURE_FLOOR = 0.01  # k0 is compared where the reference's vertical pressure is >= 1 % of its peak
-FROM_DEGREE = 0.005  # the study's grid starts at 0.5 % compaction (ensemble.study)
 TRIM = 0.05
 DROP = 0.8  # a record below this fraction of both neighbours is an isolated load drop
 
@@ -74,11 +77,12 @@ def compare(ref: pd.DataFrame, other: pd.DataFrame, scale: float | None = None, 
     median = d.median()
     k = mean.abs().idxmax()
     r = d[k].abs().idxmax()
-    dr = drops(b.loc[common]) - drops(a)
+    da, db = drops(a), drops(b)
+    dr = db - da
     return {
         "n": len(common), "mean": abs(mean[k]), "mean_se": se[k], "at": k,
         "trimmed": trimmed.abs().max(), "median": median.abs().max(),
-        "drops": drops(b).mean(), "drops_ref": drops(a).mean(),
+        "drops": db.mean(), "drops_ref": da.mean(),
         "drops_diff": dr.mean(), "drops_diff_se": dr.std(ddof=1) / np.sqrt(len(dr)),
         "largest_realization": int(r), "largest": d.loc[r, k], "largest_share": d.loc[r, k] / len(d) / mean[k],
         "curves": (mean, trimmed, median, se), "pair": (a.loc[r], b.loc[r], k),
@@ -103,10 +107,11 @@ def main() -> None:
         ap.error(f"--reference {ref!r}: not a rung of {args.study} ({', '.join(rungs)})")
     others = [n for n in rungs if n != ref]
     results = {}
-    pressure = curves(args.study / ref, PRESSURES[0]).mean()
+    reference = {col: curves(args.study / ref, col) for col in (*PRESSURES, *SHARES)}  # read once
+    pressure = reference[PRESSURES[0]].mean()
     loaded = (pressure.index >= FROM_DEGREE) & (pressure.abs() >= PRESSURE_FLOOR * pressure.abs().max()).to_numpy()
     for col in (*PRESSURES, *SHARES):
-        a = curves(args.study / ref, col)
+        a = reference[col]
         rel = col in PRESSURES
         unit = "%" if rel else ""
         x = 100.0 if rel else 1.0

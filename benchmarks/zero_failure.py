@@ -13,8 +13,8 @@ for a clean run, as docs/robustness.md defines it:
 - the end of the stroke reached (``final_compaction_degree`` = the config's stroke, to 1e-9);
 - every number of ``steps.parquet`` finite;
 - ``max_residual`` within ``compaction.tolerance``;
-- no particle lost: every particle of the last snapshot inside the box (to 1e-6 of a radius),
-  where the run writes snapshots.
+- no particle lost: every particle of the last snapshot inside the box (the run's own test,
+  ensemble.compaction._outside, with the box as tall as the scene), where the run writes snapshots.
 
 It prints a table (item, realizations clean / run, the reason of the first that is not, the wall
 time) and exits 1 if any realization is not clean. The pervious-concrete items take hours at
@@ -119,15 +119,17 @@ def check(out: Path) -> tuple[int, int, str]:
 
 
 def _lost(snaps: pd.DataFrame, cfg) -> str:
+    """The run's own containment test (ensemble.compaction._outside) on the last snapshot, in the
+    box as tall as the scene (the piston is lower: inside the box is the least to ask)."""
+    from ensemble.compaction import _outside
+
     parts = snaps[snaps.kind == "particle"] if "kind" in snaps else snaps
     if parts.empty:
         return ""
     last = parts[parts.snapshot == parts.snapshot.max()]
-    tol = 1e-6 * last.r_mm
-    top = cfg.scene.height_mm  # the piston is lower: inside the box is the least to ask
-    out = ((last.x_mm - last.r_mm < -tol) | (last.x_mm + last.r_mm > cfg.scene.width_mm + tol)
-           | (last.y_mm - last.r_mm < -tol) | (last.y_mm + last.r_mm > top + tol))  # fmt: skip
-    return f"{int(out.sum())} particle(s) outside the box at the last snapshot" if out.any() else ""
+    rp = last.r_mm.to_numpy()
+    pos = last[["x_mm", "y_mm"]].to_numpy()
+    return _outside(pos, rp, cfg.scene.width_mm, cfg.scene.height_mm, float(np.mean(rp)))
 
 
 def main() -> None:
