@@ -58,8 +58,6 @@ def laws_for(mus) -> list[tuple[str, str, float]]:
     return [("smooth", "smooth", 0.0), *((f"mu {float(m)}", "friction", float(m)) for m in mus),
             ("fixed", "fixed", np.inf)]  # fmt: skip
 
-
-LAWS = laws_for(MUS)
 FIGURE = ROOT / "docs" / "figures" / "validation" / "janssen" / "base-share.png"
 
 
