@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
 from kernels.contact import predicted_angle
 from kernels.laws import (
     BAR_BINDER,
@@ -38,7 +39,7 @@ def no_envelope_table(n: int):
     return np.zeros(n, np.int64), np.full((1, 1), -1.0), np.zeros((1, 1))
 
 
-@njit(cache=True)
+@kernel
 def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak, lc_peak, w_guess,
                   release):  # fmt: skip
     """The law of ``kernels.laws.bar_force`` with the bar's contact/virtual state held fixed.
@@ -85,7 +86,7 @@ def _frozen_force(d, d0, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, typ, d_peak
     return N, kt, out, w, dw
 
 
-@njit(cache=True)
+@kernel
 def assemble(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, release, with_k,
              clear, ab, g):  # fmt: skip
     """Assemble the banded tangent stiffness ``ab`` and the nodal force sum ``g`` (Eq. 2-7).
@@ -194,7 +195,7 @@ def stamp_planar(ab, hb, pi, pj, kt, nx, ny):
     ab[lo + 1, hb - (lo - hi)] -= kyy
 
 
-@njit(cache=True)
+@kernel
 def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, clear, ab, g):
     """Start the assembly: zero ``g`` (and ``ab`` with ``clear``), add the loads and the virtual
     wall bars."""
@@ -218,7 +219,7 @@ def _loads_and_wall_bars(x0, u, perm, hb, particles, kv, virtual, with_k, clear,
                     ab[p + a, hb] += kv
 
 
-@njit(cache=True)
+@kernel
 def assemble_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual, frozen, release,
                 with_k, clear, ab, g):  # fmt: skip
     """:func:`assemble` for positions of any dimension ``D`` (``D x D`` blocks)."""
@@ -226,7 +227,7 @@ def assemble_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, virtual,
     _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, release, with_k, ab, g)
 
 
-@njit(cache=True)
+@kernel
 def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen, release):
     """The law of bar ``e`` at length ``d`` (start length ``d0``): ``(N, kt)``; keeps its state.
 
@@ -260,7 +261,7 @@ def _bar_law(e, d, d0, i, j, bars, particles, materials, dt, frozen, release):
     return N, (materials.kv if kt < materials.kv else kt)
 
 
-@njit(cache=True)
+@compiled_only
 def _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, release, with_k, ab, g):
     """:func:`_bars_2d` for any dimension: D x D blocks ``kt n n^T`` (the same numbers for D = 2)."""
     dim = x0.shape[1]
@@ -297,7 +298,7 @@ def _bars_nd(x0, u, bars, nbars, perm, hb, particles, materials, dt, frozen, rel
                 ab[lo + a, hb - (lo + a - hi - b)] -= kab
 
 
-@njit(cache=True)
+@kernel
 def constrain(ab, hb, g, fixed):
     """Eliminate prescribed degrees of freedom: unit diagonal, zero row, column and right side."""
     ndof = g.shape[0]

@@ -42,6 +42,8 @@ import math
 import numpy as np
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
+
 __all__ = [
     "lens_geometry",
     "binder_contact_warm",
@@ -82,7 +84,7 @@ _XS6 = 1.0 / 1307674368000.0
 _XS7 = -1.0 / 355687428096000.0
 
 
-@njit(cache=True)
+@compiled_only
 def _x_minus_sin(x):
     """``x - sin(x)`` without cancellation for small ``x`` (Taylor series below |x| = 1).
 
@@ -100,7 +102,7 @@ def _x_minus_sin(x):
     return x * z * q
 
 
-@njit(cache=True)
+@kernel
 def lens_geometry(d_mm, r1_mm, r2_mm):
     """Half-angles and half-chord of the overlap lens (Fig. 10, lens tip T = (a, h)).
 
@@ -128,7 +130,7 @@ def lens_geometry(d_mm, r1_mm, r2_mm):
     return th1, th2, h, a
 
 
-@njit(cache=True)
+@kernel
 def _lens_area(th1, th2, r1, r2):
     """Area A1 of the overlap lens (Fig. 10, region A1) [mm^2] from its half-angles.
 
@@ -138,7 +140,7 @@ def _lens_area(th1, th2, r1, r2):
     return 0.5 * (r1 * r1 * _x_minus_sin(2.0 * th1) + r2 * r2 * _x_minus_sin(2.0 * th2))
 
 
-@njit(cache=True)
+@kernel
 def _cusp(w, s, r1, r2):
     """Area G(w) of one binder-filled cusp for the extra angle ``w`` [rad] (Fig. 10, region A2/2),
     for the lens angle sum ``s = th1 + th2``.
@@ -154,14 +156,14 @@ def _cusp(w, s, r1, r2):
     return 2.0 * r1 * r2 * sw * sw * math.sin(s + w) - 0.5 * (r1 * r1 + r2 * r2) * _x_minus_sin(w)
 
 
-@njit(cache=True)
+@compiled_only
 def _cusp_dw(w, s, r1, r2):
     """dG/dw at fixed lens angles (= (r1 c_i + r2 c_j)/2 sin(w/2), see the docs)."""
     sw = math.sin(0.5 * w)
     return sw * (2.0 * r1 * r2 * math.sin(s + 1.5 * w) - (r1 * r1 + r2 * r2) * sw)
 
 
-@njit(cache=True)
+@kernel
 def _margin(w, th_own, s, d, r_other):
     """Reduced tangency margin of the disk whose lens half-angle is ``th_own``.
 
@@ -173,7 +175,7 @@ def _margin(w, th_own, s, d, r_other):
     return 2.0 * r_other * math.sin(s + w) * math.cos(0.5 * w) - d * math.sin(th_own + 0.5 * w)
 
 
-@njit(cache=True)
+@compiled_only
 def _margin_dw(w, th_own, s, d, r_other):
     return (
         2.0 * r_other * math.cos(s + w) * math.cos(0.5 * w)
@@ -182,7 +184,7 @@ def _margin_dw(w, th_own, s, d, r_other):
     )
 
 
-@njit(cache=True)
+@compiled_only
 def _margin_root(th_own, s, d, r_other, w_hi):
     """The single root of the margin in (0, w_hi) (margin > 0 at 0, < 0 at w_hi).
 
@@ -207,7 +209,7 @@ def _margin_root(th_own, s, d, r_other, w_hi):
     return w
 
 
-@njit(cache=True)
+@kernel
 def _cap_angle(d, r1, r2, th1, th2, s):
     """The cap ``w_max`` [rad] and the disk that binds it (0: i, 1: j), from the lens angles.
 
@@ -224,7 +226,7 @@ def _cap_angle(d, r1, r2, th1, th2, s):
     return wj, 1
 
 
-@njit(cache=True)
+@compiled_only
 def _sin_cos_small(x):
     """``(sin x, cos x)`` by Taylor series for ``|x| <= _ROTATE_MAX / 2`` (no libm call).
 
@@ -255,7 +257,7 @@ def _sin_cos_small(x):
     return x * s, c
 
 
-@njit(cache=True)
+@compiled_only
 def _half_angle_move(w, sw, cw, wn):
     """``(sin(wn/2), cos(wn/2))`` from those of ``w/2``: a rotation by a small step, else libm."""
     step = wn - w
@@ -265,7 +267,7 @@ def _half_angle_move(w, sw, cw, wn):
     return math.sin(0.5 * wn), math.cos(0.5 * wn)
 
 
-@njit(cache=True)
+@kernel
 def _frame(d, r1, r2):
     """Lens tip, angles and their sines and cosines, once per distance (Fig. 10).
 
@@ -299,7 +301,7 @@ def _frame(d, r1, r2):
     return th1, th2, h, a, b, s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2, inv_d
 
 
-@njit(cache=True)
+@compiled_only
 def _segment(th, s, c):
     """``2 th - sin 2 th`` (twice a circular segment of the lens over r^2, Fig. 10) with
     ``sin 2 th = 2 s c`` from the frame: the series below 2 th = 1, no libm ``sin`` above."""
@@ -309,7 +311,7 @@ def _segment(th, s, c):
     return x - 2.0 * s * c
 
 
-@njit(cache=True)
+@kernel
 def _pieces(w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs):
     """G(w) and the two tangency margins with their first and second w-derivatives, from sin/cos
     of w/2.
@@ -342,7 +344,7 @@ def _pieces(w, sw, cw, d, r1, r2, s1, c1, s2, c2, ss, cs):
     return g, gw, gww, mi, mi_w, mi_ww, mj, mj_w, mj_ww, ssw, csw, sinw, cosw
 
 
-@njit(cache=True)
+@compiled_only
 def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
     """Redistribution angle: first root of ``min(target - G, m_i, m_j)`` (Fig. 10, A2 = A1).
 
@@ -418,7 +420,7 @@ def _solve_angle(d, r1, r2, th1, th2, s1, c1, s2, c2, ss, cs, target, w_guess):
     return w, sw, cw, binding
 
 
-@njit(cache=True)
+@kernel
 def _raw_contact(d, r1, r2, w_guess):
     """Contact length of the equal-angle construction, before the envelope (Fig. 10).
 
@@ -473,7 +475,7 @@ def _raw_contact(d, r1, r2, w_guess):
     return lc, dlc, binding >= 0, w, dw
 
 
-@njit(cache=True)
+@compiled_only
 def _length_and_slope(d, r1, r2, th1, th2, h, a, w, capped, binding):
     """lc, dlc/dd and dw/dd for a solved angle w (implicit differentiation, see the docs)."""
     s = th1 + th2
@@ -503,7 +505,7 @@ def _length_and_slope(d, r1, r2, th1, th2, h, a, w, capped, binding):
     return lc, dlc, dw
 
 
-@njit(cache=True)
+@compiled_only
 def _capped_branch(d, r1, r2):
     """On the capped branch at d: (F, dF/dd, lc, dlc/dd), F = 2 G(w_max) - A1 (>= 0: uncapped)."""
     th1, th2, h, a = lens_geometry(d, r1, r2)
@@ -517,7 +519,7 @@ def _capped_branch(d, r1, r2):
     return 2.0 * _cusp(w, s, r1, r2) - a1, df, lc, dlc
 
 
-@njit(cache=True)
+@compiled_only
 def _cap_onset(r1, r2, lo, f_lo, hi, f_hi, tol):
     """Centre distance of the cap onset: root of F in [lo, hi] (F(lo) < 0 < F(hi)).
 
@@ -544,7 +546,7 @@ def _cap_onset(r1, r2, lo, f_lo, hi, f_hi, tol):
     return x
 
 
-@njit(cache=True)
+@compiled_only
 def _smooth_peak(r1, r2, lo, s_lo, hi, s_hi, tol):
     """Stationary point of the capped branch: root of its slope in [lo, hi] (Illinois)."""
     side = 0
@@ -571,7 +573,7 @@ def _smooth_peak(r1, r2, lo, s_lo, hi, s_hi, tol):
     return x
 
 
-@njit(cache=True)
+@compiled_only
 def _peak_from(d, lc, r1, r2):
     """The envelope peak searched from ``d`` (where the raw curve rises with d) up to the touch.
 
@@ -597,7 +599,7 @@ def _peak_from(d, lc, r1, r2):
     return d_p, max(lc_p, lc)
 
 
-@njit(cache=True)
+@kernel
 def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     """Contact length ``lc`` [mm] with its derivative, after the envelope (Fig. 10, section 3.2.1),
     the angle solve started from ``w_guess``.
@@ -658,7 +660,7 @@ def binder_contact_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     return lc_p, 0.0, True, -1.0, 0.0
 
 
-@njit(cache=True)
+@kernel
 def binder_contact_predicted(d_mm, r1_mm, r2_mm, d_peak, lc_peak, d_prev, w_prev, dw_prev):
     """``binder_contact_warm`` started from a first-order prediction of the angle.
 
@@ -703,7 +705,7 @@ def predicted_angle(d_mm, d_prev, w_prev, dw_prev):
     return w_prev
 
 
-@njit(cache=True)
+@kernel
 def envelope_peak(r1_mm, r2_mm):
     """Where the envelope of ``binder_contact_warm`` starts to hold: ``(d_peak, lc_peak)`` [mm].
 
@@ -722,7 +724,7 @@ def envelope_peak(r1_mm, r2_mm):
     return _peak_from(d, lc, r1, r2)
 
 
-@njit(cache=True)
+@kernel
 def effective_binder_area(d_mm, r1_mm, r2_mm, d_peak=-1.0, lc_peak=0.0):
     """Effective binder contact area ``A_ef,b = pi (lc/2)^2`` [mm^2] and its d-derivative [mm].
 
@@ -734,7 +736,7 @@ def effective_binder_area(d_mm, r1_mm, r2_mm, d_peak=-1.0, lc_peak=0.0):
     return area, darea
 
 
-@njit(cache=True)
+@compiled_only
 def effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     """:func:`effective_binder_area` with the angle solve started from ``w_guess`` [rad].
 

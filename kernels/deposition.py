@@ -33,6 +33,8 @@ import math
 import numpy as np
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
+
 __all__ = [
     "hertz_overlap",
     "nnls",
@@ -67,7 +69,7 @@ _MAX_CONTACTS = 32
 # ---------------------------------------------------------------------------------------------
 # Hertz, Eq. 1
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@kernel
 def _hertz_overlap(force_N, r_i_mm, r_j_mm, modulus_MPa):
     """Eq. 1: ``a = (3 F R*/(4 E*))^(1/3)``, ``delta = a^2/R*``, ``R* = R_i R_j/(R_i + R_j)``."""
     if force_N <= 0.0 or modulus_MPa <= 0.0:
@@ -103,7 +105,7 @@ def hertz_overlap(force_N: float, r_i_mm: float, r_j_mm: float, modulus_MPa: flo
 # ---------------------------------------------------------------------------------------------
 # Non-negative least squares (Lawson and Hanson), for the frictionless statics of step 4
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@compiled_only
 def _solve_passive(a, b, passive, z):
     """Least squares on the passive columns by normal equations (tiny systems; a ridge for rank)."""
     n = a.shape[1]
@@ -171,7 +173,7 @@ def _solve_passive(a, b, passive, z):
         z[idx[p]] = sol[p]
 
 
-@njit(cache=True)
+@kernel
 def _nnls(a, b, x):
     """Lawson-Hanson active-set NNLS: min ||a x - b||, x >= 0; writes x, returns the residual."""
     m, n = a.shape
@@ -260,7 +262,7 @@ def nnls(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
     return x, float(res)
 
 
-@njit(cache=True)
+@kernel
 def _statics(nx, ny, k, weight, f):
     """Step 4: reactions ``f >= 0`` along unit normals (into the disk) balancing the weight.
 
@@ -306,7 +308,7 @@ def statics_reactions(normals: np.ndarray, weight_N: float = 1.0) -> tuple[np.nd
 # ---------------------------------------------------------------------------------------------
 # Spatial grid
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@compiled_only
 def _cell_col(x, cell, ncol):
     c = int(math.floor(x / cell))
     if c < 0:
@@ -327,7 +329,7 @@ def _cell_window(cx, cy, reach, cell, ncol, nrow):
     )
 
 
-@njit(cache=True)
+@compiled_only
 def _grid_insert(i, x, y, cell, ncol, nrow, head, nxt):
     cx = _cell_col(x, cell, ncol)
     cy = _cell_col(y, cell, nrow)
@@ -336,7 +338,7 @@ def _grid_insert(i, x, y, cell, ncol, nrow, head, nxt):
     head[c] = i
 
 
-@njit(cache=True)
+@kernel
 def _build_grid(x, y, alive, cell, ncol, nrow, head, nxt):
     for c in range(head.shape[0]):
         head[c] = -1
@@ -362,7 +364,7 @@ def build_grid(x_mm, y_mm, cell_mm, width_mm, height_mm, alive=None):
 # ---------------------------------------------------------------------------------------------
 # Fall (step 3) and roll (step 5)
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@kernel
 def _fall(px, py, rp, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive):
     """Vertical fall from (px, py) to the first contact: returns (event, y_rest).
 
@@ -424,7 +426,7 @@ def first_fall_contact(px_mm, py_mm, rp_mm, x_mm, y_mm, r_mm, width_mm):
     return int(ev), float(yr)
 
 
-@njit(cache=True)
+@compiled_only
 def _arc_s(theta, theta0, direction):
     """Angle travelled from theta0 to theta in the roll direction, in [0, 2 pi)."""
     s = direction * (theta - theta0)
@@ -433,7 +435,7 @@ def _arc_s(theta, theta0, direction):
     return s
 
 
-@njit(cache=True)
+@kernel
 def _roll(px, py, rp, k, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive):
     """Roll the disk around pivot ``k`` downwards until the next event (step 5, Fig. 1c).
 
@@ -533,7 +535,7 @@ def roll_to_next_contact(px_mm, py_mm, rp_mm, pivot, x_mm, y_mm, r_mm, width_mm)
 # ---------------------------------------------------------------------------------------------
 # Contacts and stability of one disk
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@compiled_only
 def _contacts(px, py, rp, skip, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive,
               idx, cnx, cny):
     """Disks, floor and walls touching (px, py, rp): fills idx (disk or event code) and normals."""
@@ -573,7 +575,7 @@ def _contacts(px, py, rp, skip, width, x, y, r, rmax, cell, ncol, nrow, head, nx
     return k
 
 
-@njit(cache=True)
+@compiled_only
 def _sink_fraction(px, py, rp, ux, uy, i, width, x, y, r, rmax, cell, ncol, nrow, head, nxt,
                    alive, idx, f, k):
     """Step 6: the part t in [0, 1] of the sink move ``u`` made before the disk meets a body.
@@ -642,7 +644,7 @@ def _sink_fraction(px, py, rp, ux, uy, i, width, x, y, r, rmax, cell, ncol, nrow
     return t
 
 
-@njit(cache=True)
+@compiled_only
 def _stable_at(i, excluded, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive):
     """Is disk i stable under its own weight with its present contacts, ignoring disk `excluded`?"""
     idx = np.empty(_MAX_CONTACTS, np.int64)
@@ -661,7 +663,7 @@ def _stable_at(i, excluded, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, a
     return _statics(cnx, cny, k, 1.0, f) <= _STATICS_TOL
 
 
-@njit(cache=True)
+@kernel
 def _stability(width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive, out):
     none = np.int64(-1)  # no particle excluded: typed int64, not the literal -1 (one compiled copy)
     for i in range(x.shape[0]):
@@ -690,7 +692,7 @@ def stability(x_mm, y_mm, r_mm, width_mm, alive=None) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def _removable(p, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive):
     """Step 8: does every disk touching p stay stable under its own weight once p is gone?"""
     idx = np.empty(_MAX_CONTACTS, np.int64)
@@ -720,7 +722,7 @@ def removable(p, x_mm, y_mm, r_mm, width_mm, alive=None) -> bool:
                            alive))
 
 
-@njit(cache=True)
+@kernel
 def _first_removable(cands, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive):
     for c in range(cands.shape[0]):
         q = cands[c]
@@ -741,7 +743,7 @@ def first_removable(cands, width_mm, x_mm, y_mm, r_mm, rmax, cell, ncol, nrow, h
                                 nxt, alive))
 
 
-@njit(cache=True)
+@kernel
 def _update_removable(p, width, x, y, r, rmax, cell, ncol, nrow, head, nxt, alive, out):
     if p < 0:
         for q in range(x.shape[0]):
@@ -780,7 +782,7 @@ def update_removable(p, width_mm, x_mm, y_mm, r_mm, rmax, cell, ncol, nrow, head
 # ---------------------------------------------------------------------------------------------
 # The whole fall of a sequence of disks
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True)
+@compiled_only
 def _drop_abscissa(u, rp, width, prof, dx_prof, top):
     """Step 2: inverse CDF of the curve w(x) = (drop height - bed height(x)) over [rp, width - rp].
 
@@ -821,7 +823,7 @@ def _drop_abscissa(u, rp, width, prof, dx_prof, top):
     return hi
 
 
-@njit(cache=True)
+@kernel
 def _deposit(cls, class_r, class_w, class_f, adaptive, v_cls, u_x, width, stop_height, lid,
              max_strikes, modulus_MPa, rmax, cell, ncol, nrow, dx_prof, max_moves, x, y, state,
              hertz):

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
+
 
 @njit(cache=True, inline="always")
 def orient2d(ax, ay, bx, by, cx, cy):
@@ -40,7 +42,7 @@ def incircle(ax, ay, bx, by, cx, cy, dx, dy):
     )
 
 
-@njit(cache=True)
+@compiled_only
 def _covers_hull(pos, triangles, hull, tol_o, strict):
     """Is every triangle counter-clockwise and the hull convex, within ``tol_o``?
 
@@ -68,7 +70,7 @@ def _covers_hull(pos, triangles, hull, tol_o, strict):
     return True
 
 
-@njit(cache=True)
+@kernel
 def delaunay_still_valid(pos, triangles, quads, hull, scale):
     """Is the stored triangulation still the Delaunay triangulation of the moved centres?
 
@@ -107,7 +109,7 @@ def delaunay_still_valid(pos, triangles, quads, hull, scale):
     return True
 
 
-@njit(cache=True)
+@kernel
 def filter_bars(pos, rp, edge_i, edge_j, cutoff, keep):
     """Keep the Delaunay edges shorter than ``cutoff * (Rp_i + Rp_j)`` (section 2.2.1: c = 1.5).
 
@@ -135,7 +137,7 @@ def edges_from_triangles(triangles: np.ndarray) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
-@njit(cache=True)
+@kernel
 def brace_bars(pos, edge_i, edge_j, keep, nb, min_bracing, m, poor, kept):
     """Virtual bars for particles that the cut-off leaves without a lattice (section 3.3).
 
@@ -229,7 +231,7 @@ def _incircle_at(pos, a, b, c, d):
     return incircle(pos[a, 0], pos[a, 1], pos[b, 0], pos[b, 1], pos[c, 0], pos[c, 1], pos[d, 0], pos[d, 1])
 
 
-@njit(cache=True)
+@kernel
 def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
     """Repair a triangulation whose edges have stopped being Delaunay by flipping them (Lawson 1977).
 
@@ -323,7 +325,7 @@ def lawson_flips(pos, triangles, neighbors, hull, scale, max_flips):
     return flips
 
 
-@njit(cache=True)
+@kernel
 def lattice_edges(triangles, neighbors, n):
     """The quadrilaterals, hull loop and sorted edges of counter-clockwise ``triangles`` and their
     ``neighbors`` (Qhull's convention) for :func:`delaunay_still_valid` and the bars.

@@ -22,6 +22,7 @@ import math
 
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
 from kernels.contact import effective_binder_area, effective_binder_area_warm
 
 __all__ = [
@@ -58,7 +59,7 @@ def geometric_type(d, rc_sum, rp_sum):
     return BAR_NONE
 
 
-@njit(cache=True)
+@kernel
 def geometric_types(d, rc_sum, rp_sum, out):
     """:func:`geometric_type` of arrays of bars, into the int64 array ``out``."""
     for e in range(d.shape[0]):
@@ -66,7 +67,7 @@ def geometric_types(d, rc_sum, rp_sum, out):
     return out
 
 
-@njit(cache=True)
+@kernel
 def core_radius_mean(rc_i, rc_j):
     """Size-weighted mean core radius ``Rbar = (rc_i^2 + rc_j^2) / (rc_i + rc_j)`` [mm] (Eq. 9).
 
@@ -79,7 +80,7 @@ def core_radius_mean(rc_i, rc_j):
     return (rc_i * rc_i + rc_j * rc_j) / s
 
 
-@njit(cache=True)
+@compiled_only
 def core_contact_stiffness(rc_i, rc_j, ks):
     """Core contact stiffness ``k = ks * A_ef,ic`` [N/mm], ``A_ef,ic = pi Rbar^2`` (Eq. 9-10).
 
@@ -94,7 +95,7 @@ def core_contact_stiffness(rc_i, rc_j, ks):
     return ks * math.pi * rbar * rbar
 
 
-@njit(cache=True)
+@compiled_only
 def binder_stress(d, d_start, rp_i, rp_j, E, eta, dt):
     """Kelvin-Voigt stress of the binder (Eq. 11-12) and its derivative with respect to ``d``.
 
@@ -118,7 +119,7 @@ def binder_stress(d, d_start, rp_i, rp_j, E, eta, dt):
     return sigma, dsigma
 
 
-@njit(cache=True)
+@kernel
 def binder_force(d, d_start, rp_i, rp_j, E, eta, dt, d_peak=-1.0, lc_peak=0.0):
     """Binder contact force ``N = sigma A_ef,b`` [N] and tangent ``kt = -dN/dd`` [N/mm] (Eq. 11-13).
 
@@ -129,7 +130,7 @@ def binder_force(d, d_start, rp_i, rp_j, E, eta, dt, d_peak=-1.0, lc_peak=0.0):
     return N, kt
 
 
-@njit(cache=True)
+@compiled_only
 def binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess):
     """:func:`binder_force` with the redistribution angle solve started from ``w_guess`` [rad].
 
@@ -144,7 +145,7 @@ def binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_gue
     return sigma * area, -(dsigma * area + sigma * darea), w, dw
 
 
-@njit(cache=True)
+@kernel
 def binder_secant_stiffness(d, d_start, rp_i, rp_j, E, eta, dt):
     """Eq. 13's secant stiffness ``k = sigma A_ef,b / (eps d)`` [N/mm], the one the paper assembles.
 
@@ -159,7 +160,7 @@ def binder_secant_stiffness(d, d_start, rp_i, rp_j, E, eta, dt):
     return sigma * area / (eps * d)
 
 
-@njit(cache=True)
+@compiled_only
 def virtual_force(d, d_start, kv):
     """Virtual bar (section 3.3): ``N = kv (d_start - d)``, ``kt = kv``.
 
@@ -169,7 +170,7 @@ def virtual_force(d, d_start, kv):
     return kv * (d_start - d), kv
 
 
-@njit(cache=True)
+@kernel
 def bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak=-1.0, lc_peak=0.0):
     """Axial force, consistent tangent and type of one bar (Fig. 8, Eq. 9-13, section 3.3).
 
@@ -215,7 +216,7 @@ def bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak=-1.
     return N, kt, bar_type
 
 
-@njit(cache=True)
+@compiled_only
 def bar_force_warm(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak, lc_peak, w_guess):
     """:func:`bar_force` with the binder angle solve started from ``w_guess`` [rad].
 

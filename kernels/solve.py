@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from kernels._jit import compiled_only, kernel
 
 # A pivot below this fraction of its row's diagonal marks a mechanism (singular K, section 2.2.3).
 PIVOT_RTOL = 1e-13
@@ -29,7 +29,7 @@ PIVOT_RTOL = 1e-13
 _FAST = {"reassoc", "contract", "arcp"}
 
 
-@njit(cache=True)
+@kernel
 def band_cholesky(ab, n, hb, rtol, first, dim=2):
     """Factor the SPD band matrix in place (``ab`` becomes L). Returns -1, or the failing row.
 
@@ -46,7 +46,7 @@ def band_cholesky(ab, n, hb, rtol, first, dim=2):
     return _cholesky_blocks(ab, n, hb, rtol, first, dim)
 
 
-@njit(cache=True, fastmath=_FAST)
+@kernel(fastmath=_FAST)
 def _cholesky_blocks(ab, n, hb, rtol, first, dim):
     """Profile Cholesky in ``dim x dim`` blocks, one entry at a time (any ``dim``)."""
     if n % dim != 0 or hb % dim != dim - 1:
@@ -85,7 +85,7 @@ def _cholesky_blocks(ab, n, hb, rtol, first, dim):
     return -1
 
 
-@njit(cache=True, fastmath=_FAST)
+@compiled_only(fastmath=_FAST)
 def _cholesky_2x2(ab, n, hb, rtol, first):
     """:func:`band_cholesky` for two degrees of freedom a particle, in 2 x 2 register blocks.
 
@@ -171,7 +171,7 @@ def _cholesky_2x2(ab, n, hb, rtol, first):
     return -1
 
 
-@njit(cache=True, fastmath=_FAST)
+@kernel(fastmath=_FAST)
 def band_solve(ab, n, hb, x, first):
     """Solve ``L L^T y = x`` in place in ``x`` with the factor and profile of :func:`band_cholesky`.
 

@@ -19,7 +19,8 @@ marks a mechanism (kernels.solve).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from kernels._jit import compiled_only, kernel
 
 
 def minimum_degree(n: int, edge_i: np.ndarray, edge_j: np.ndarray) -> np.ndarray:
@@ -44,7 +45,7 @@ def minimum_degree(n: int, edge_i: np.ndarray, edge_j: np.ndarray) -> np.ndarray
     return np.argsort(perm_c).astype(np.int64)  # perm_c[i] is particle i's position
 
 
-@njit(cache=True)
+@kernel
 def ldl_etree(n, Ap, Ai, etree, Lnz, work):
     """Elimination tree and column counts of ``L`` for the upper triangle ``(Ap, Ai)`` (CSC,
     diagonal included); returns the entries of ``L`` below the diagonal (QDLDL_etree)."""
@@ -68,7 +69,7 @@ def ldl_etree(n, Ap, Ai, etree, Lnz, work):
     return total
 
 
-@njit(cache=True)
+@compiled_only
 def ldl_factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iwork, bwork, fwork, rtol):
     """``A = L D L^T`` of the upper triangle ``(Ap, Ai, Ax)`` (QDLDL_factor, up-looking).
 
@@ -128,7 +129,7 @@ def ldl_factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iwork, bwork, fwo
     return -1
 
 
-@njit(cache=True)
+@compiled_only
 def ldl_solve(n, Lp, Li, Lx, Dinv, x):
     """``x = (L D L^T)^-1 x`` in place."""
     for i in range(n):
@@ -167,7 +168,7 @@ def band_pattern(edge_i, edge_j, perm, hb, dim, order):
     return _band_pattern(n, dim, np.asarray(perm, np.int64), pos, np.asarray(order, np.int64), adj_p, adj_i, hb)
 
 
-@njit(cache=True)
+@kernel
 def _fill_adjacency(edge_i, edge_j, adj_p, adj_i, fill):
     for e in range(edge_i.shape[0]):
         i = edge_i[e]
@@ -178,7 +179,7 @@ def _fill_adjacency(edge_i, edge_j, adj_p, adj_i, fill):
         fill[j] += 1
 
 
-@njit(cache=True)
+@kernel
 def _band_pattern(n, dim, perm, pos, order, adj_p, adj_i, hb):
     """:func:`band_pattern` on the adjacency ``(adj_p, adj_i)``: for the particle at each sparse
     position, its neighbours earlier in the order (and itself), by position."""
@@ -227,7 +228,7 @@ def _band_pattern(n, dim, perm, pos, order, adj_p, adj_i, hb):
     return Ap, Ai, br, bk, q
 
 
-@njit(cache=True)
+@kernel
 def sym_matvec(n, Ap, Ai, Ax, x, y):
     """``y = A x`` for the symmetric ``A`` whose upper triangle (diagonal included) is the CSC
     ``(Ap, Ai, Ax)``."""
@@ -245,7 +246,7 @@ def sym_matvec(n, Ap, Ai, Ax, x, y):
         y[j] += s
 
 
-@njit(cache=True)
+@kernel
 def ldl_pcg(n, Ap, Ai, Ax, Lp, Li, Lx, Dinv, b, x, cg, atol, max_it):
     """``A x = b`` by conjugate gradients preconditioned with the factor ``L D L^T`` of a nearby
     matrix (Hestenes and Stiefel 1952; the preconditioned form: Saad, Iterative Methods for Sparse

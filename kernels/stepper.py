@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
 from kernels.assembly import assemble, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
@@ -217,7 +218,7 @@ N_PRED_HISTORY = 4  # rows of Predictor.hist
 PRED_NEEDS = (1, 2, 2, 4)  # steps of history each candidate needs
 
 
-@njit(cache=True)
+@kernel
 def _pred_weights(dts, dt, wts):
     """The weights ``a, b`` of each candidate for a step of ``dt`` after steps ``dts`` (newest first).
 
@@ -248,20 +249,20 @@ def _predict(h, wts, i, a, kind):
     return wts[3, 0] * h[1, i, a] - wts[3, 1] * h[3, i, a]
 
 
-@njit(cache=True)
+@compiled_only
 def _uses_krylov(sparse, numerics):
     """The corrections go first to conjugate gradients on a kept sparse factor (KRYLOV_ETA)."""
     return sparse is not None and numerics.krylov_max > 0
 
 
-@njit(cache=True)
+@compiled_only
 def _gather(sparse, ab):
     """The band ``ab``'s entries on the sparse pattern into ``sparse.Ax``, in the factor's order."""
     for s in range(sparse.Ai.shape[0]):
         sparse.Ax[s] = ab[sparse.br[s], sparse.bk[s]]
 
 
-@njit(cache=True)
+@kernel
 def _factor(work, sparse, abf, ndof, hb, dim):
     """Factor the constrained tangent in ``abf``: in place in the band, or (a ``sparse`` record,
     not None) as the sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band
@@ -275,7 +276,7 @@ def _factor(work, sparse, abf, ndof, hb, dim):
     return -1 if bad < 0 else sparse.qi[bad]
 
 
-@njit(cache=True)
+@kernel
 def _solve(work, sparse, abf, ndof, hb, x):
     """``x = K^-1 x`` with the factor at hand (:func:`_factor`), in the band order."""
     if sparse is None:
@@ -289,7 +290,7 @@ def _solve(work, sparse, abf, ndof, hb, x):
         x[r] = y[sparse.q[r]]
 
 
-@njit(cache=True)
+@compiled_only
 def _loose_particle(ab, hb, fixed, dim):
     """The first band row of a particle whose own diagonal block fails the factor's pivot test
     (PIVOT_RTOL): a free row with nothing on its diagonal, or in 2D a particle whose bars are all
@@ -312,7 +313,7 @@ def _loose_particle(ab, hb, fixed, dim):
     return -1
 
 
-@njit(cache=True)
+@compiled_only
 def _krylov(sparse, ab, ndof, g, fixed, du, atol, max_it):
     """``du = K^-1 g`` on the free rows by conjugate gradients on the constrained tangent in ``ab``,
     preconditioned with the sparse factor at hand (KRYLOV_ETA); returns the iterations, or -1 if
@@ -331,7 +332,7 @@ def _krylov(sparse, ab, ndof, g, fixed, du, atol, max_it):
     return its
 
 
-@njit(cache=True)
+@compiled_only
 def _woodbury(work, sparse, abf, hb, rows, wbuf, x):
     """``x = (K + U V^T)^-1 g`` from ``x = K^-1 g``: ``U`` the unit columns ``rows``, ``V^T`` the
     first m rows of ``wbuf`` (m x ndof, flat), ``abf`` the factor of ``K``
@@ -392,7 +393,7 @@ def _step_factor(err):
     return max(FAC_MIN, min(FAC_MAX, SAFETY / np.sqrt(err)))
 
 
-@njit(cache=True)
+@compiled_only
 def _step_error(u, sup, hist, wts, kind, rp):
     """The largest difference between the solved and the predicted free increment of a particle,
     over its radius (the adaptive steps' local error estimate)."""
@@ -409,7 +410,7 @@ def _step_error(u, sup, hist, wts, kind, rp):
     return np.sqrt(worst)
 
 
-@njit(cache=True)
+@compiled_only
 def _move_plate(u, contacts, pw, pax, psg, off_new, d):
     """Move the load-controlled plate ``pw`` and the particles it supports by ``d`` along its axis
     ``pax`` (``psg`` its sign): their increments, and the plate's offset ``off_new[pw]``."""
@@ -421,7 +422,7 @@ def _move_plate(u, contacts, pw, pax, psg, off_new, d):
     off_new[pw] += psg * d
 
 
-@njit(cache=True)
+@compiled_only
 def _plate_reaction(g, perm, contacts, u, kv, pw, pax, psg):
     """The packing's reaction on the plate ``pw`` [N]: its supports' ``-g`` and its virtual wall
     bars' ``kv u``, compressive positive (as kernels.verification.reactions counts them)."""
@@ -436,7 +437,7 @@ def _plate_reaction(g, perm, contacts, u, kv, pw, pax, psg):
     return -psg * s
 
 
-@njit(cache=True)
+@compiled_only
 def _same_2d(state, saved):
     """True when the per-axis contact state ``state`` (n, D) equals ``saved``: the supports (their
     increments follow) or the slip directions."""
@@ -447,7 +448,7 @@ def _same_2d(state, saved):
     return True
 
 
-@njit(cache=True)
+@compiled_only
 def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, walls, contacts, work,
             sparse, state, friction, loading, plate, force, off_new):  # fmt: skip
     """Newton-Raphson on the step's increments ``u`` (n, D); returns (status, iterations or row,
@@ -820,7 +821,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     return NEWTON_FAILED, max_it, res, fref, dnorm / max(unorm, dfloor), _cycle_period(rhist, max_it)
 
 
-@njit(cache=True)
+@kernel
 def _cycle_period(rhist, count):
     """The smallest period ``p`` with which the last ``2 p`` of ``count`` residuals, stored in the ring
     ``rhist`` (entry ``k % CYCLE_MEMORY`` for the k-th), repeat to CYCLE_RTOL; 0 if none does."""
@@ -839,7 +840,7 @@ def _cycle_period(rhist, count):
     return 0
 
 
-@njit(cache=True)
+@compiled_only
 def _count_bars(bars, nb, particles, out):
     """Bars by geometric type (Fig. 8) and the contacts in tension, into ``out`` (none, binder,
     core, tension).
@@ -860,7 +861,7 @@ def _count_bars(bars, nb, particles, out):
             out[3] += 1
 
 
-@njit(cache=True)
+@compiled_only
 def _particle_loads(fext, bars, nb, out):
     """Each particle's load [N] into ``out``: the magnitude of its external load plus those of
     its bars' forces."""
@@ -874,7 +875,7 @@ def _particle_loads(fext, bars, nb, out):
         out[bars.j[e]] += abs(bars.force[e])
 
 
-@njit(cache=True)
+@compiled_only
 def _tighten(u, rp, load, kv, tether, share, grow):
     """Tether each particle that moved more than ``share`` of its radius in ``u`` to its start.
 
@@ -898,7 +899,7 @@ def _tighten(u, rp, load, kv, tether, share, grow):
         tether[i] = max(load[i] / (share * rp[i]), kv)
 
 
-@njit(cache=True)
+@compiled_only
 def _copy_1d(dst, src, m):
     """``dst[:m] = src[:m]`` as a loop: a slice copy compiles a shape check that formats an error
     message, seconds of compile time for eight copies (docs/performance.md, Cold compile)."""
@@ -906,7 +907,7 @@ def _copy_1d(dst, src, m):
         dst[k] = src[k]
 
 
-@njit(cache=True)
+@compiled_only
 def _copy_2d(dst, src):
     """``dst[:] = src`` for (n, D) arrays, as a loop (compiles in a fraction of the slice copy)."""
     for i in range(src.shape[0]):
@@ -914,7 +915,7 @@ def _copy_2d(dst, src):
             dst[i, a] = src[i, a]
 
 
-@njit(cache=True)
+@compiled_only
 def _record_failure(failure, step, t, u, nb):
     """The step, time, increments and bar count of a failed step (the rest is per code)."""
     failure.step[0] = step
@@ -923,7 +924,7 @@ def _record_failure(failure, step, t, u, nb):
     failure.nbars[0] = nb
 
 
-@njit(cache=True)
+@compiled_only
 def _applied_force(loading, t):
     """The force of the load schedule at time ``t`` [N]: the level's, or on its ramp from the last
     level's (from 0 for the first)."""
@@ -937,13 +938,13 @@ def _applied_force(loading, t):
     return f0 + (f1 - f0) * share
 
 
-@njit(cache=True)
+@compiled_only
 def _phase_end(loading):
     """The latest end of the current ramp or hold [ticks]."""
     return loading.t0[0] + (loading.ramp if loading.phase[0] == 0 else loading.hold)
 
 
-@njit(cache=True)
+@compiled_only
 def _advance_phase(loading, t):
     """After a step that ended at ``t``: end the ramp or the hold when due; returns the EVENT_*.
 
@@ -968,7 +969,7 @@ def _advance_phase(loading, t):
     return event
 
 
-@njit(cache=True)
+@compiled_only
 def _plate_prediction(loading, dt):
     """The plate's predicted offset increment over a step of ``dt``: its last velocity carried over,
     or the last two extrapolated linearly (candidates 0 and 1 of _pred_weights)."""
@@ -983,7 +984,7 @@ def _plate_prediction(loading, dt):
     return dt * (1.0 + cc) * h[0] / dts[0] - dt * cc * h[1] / dts[1]
 
 
-@njit(cache=True)
+@compiled_only
 def _seat_plate(x0, rp, walls, pw):
     """The offset at which the plate ``pw`` touches the packing's outermost rim, and that particle."""
     a = walls.axis[pw]
@@ -998,7 +999,7 @@ def _seat_plate(x0, rp, walls, pw):
     return best, k
 
 
-@njit(cache=True)
+@compiled_only
 def _write_record(rec, row, step, t, nb, counts, newton, res, retries, contacts, off, walls, dim,
                   applied, event, level, state):  # fmt: skip
     """One row of the record buffer (the R_* columns); the Coulomb excess since the last row
@@ -1034,7 +1035,7 @@ MAX_CAP_SWITCHES = 2
 RECORD_LOG_SHARE = 0.05
 
 
-@njit(cache=True)
+@kernel
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
     bars, work, sparse, failure, rec, loading, friction, step_tol,

@@ -21,10 +21,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from kernels._jit import compiled_only, kernel
 from kernels.records import FRICTION, NO_WALL, SMOOTH
 
 
-@njit(cache=True)
+@compiled_only
 def wall_offsets(walls, t, out):
     """The offset of every wall at time ``t`` [ticks], into ``out`` (the functions below take them)."""
     for w in range(out.shape[0]):
@@ -63,7 +64,7 @@ def _distance(c, sign, offset):
     return -offset - c
 
 
-@njit(cache=True)
+@compiled_only
 def assign_supports(x0, rp, walls, off_old, off_new, dt, stol, contacts):
     """Supports at the start of compaction: every particle whose rim touches a wall.
 
@@ -92,7 +93,7 @@ def assign_supports(x0, rp, walls, off_old, off_new, dt, stol, contacts):
                 _add_tangents(i, w, walls, contacts, dt)
 
 
-@njit(cache=True)
+@compiled_only
 def _add_tangents(i, w, walls, contacts, dt):
     """A contact of particle ``i`` with wall ``w`` of a FIXED or FRICTION law: it sticks on each
     other axis that is free, carried along by the wall's motion along its plane over the step of
@@ -112,7 +113,7 @@ def _add_tangents(i, w, walls, contacts, dt):
     return added
 
 
-@njit(cache=True)
+@compiled_only
 def _release_tangents(i, w, contacts):
     """Particle ``i`` left wall ``w``: its tangential contacts with it go too."""
     for b in range(contacts.support.shape[1]):
@@ -145,7 +146,7 @@ def _subtract_slide(target, k, i, b, w, walls, contacts, g, p, u, dt_s):
         target[k] -= walls.drag[w] / dt_s * (u[i, b] - contacts.prescribed[i, b])
 
 
-@njit(cache=True)
+@compiled_only
 def friction_loads(g, perm, walls, contacts, u, dt_s):
     """Add the force ``-slip mu N - c u / dt_s`` of every sliding tangential contact to ``g``.
 
@@ -167,7 +168,7 @@ def friction_loads(g, perm, walls, contacts, u, dt_s):
             _subtract_slide(g, p + b, i, b, w, walls, contacts, g, p, u, dt_s)
 
 
-@njit(cache=True)
+@kernel
 def refresh_supports(x0, rp, walls, off_new, dt, contacts):
     """Carry the supports of the last step into the next one and set their prescribed increments.
 
@@ -199,7 +200,7 @@ def refresh_supports(x0, rp, walls, off_new, dt, contacts):
                 _add_tangents(i, w, walls, contacts, dt)
 
 
-@njit(cache=True)
+@compiled_only
 def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
     """Virtual bars to the container walls (section 3.3 applied to the walls; docs/model.md).
 
@@ -235,7 +236,7 @@ def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
 MAX_FLIPS = 2
 
 
-@njit(cache=True)
+@kernel
 def verify_supports(
     x0, u, rp, walls, off_new, t_new, g, perm, strength, ftol, ctol, allow_release, contacts,
     hold_ticks, hold_ftol, friction, cone,
@@ -352,7 +353,7 @@ def verify_supports(
     return changes
 
 
-@njit(cache=True)
+@kernel
 def coulomb_excess(g, perm, walls, contacts):
     """How far the sticking contacts of the FRICTION walls are past Coulomb's cone at a converged
     solve: the largest ``|T| - mu N`` [N] (0 when every one holds at most ``mu N``).
@@ -378,7 +379,7 @@ def coulomb_excess(g, perm, walls, contacts):
     return worst
 
 
-@njit(cache=True)
+@kernel
 def coulomb_backslide(u, g, perm, walls, contacts, ctol):
     """How far the sliding contacts of the FRICTION walls moved back against their sliding
     direction at a converged solve, and what that cost: the largest ``back = -slip (u -
@@ -418,7 +419,7 @@ def coulomb_backslide(u, g, perm, walls, contacts, ctol):
     return back_mm, work_mJ
 
 
-@njit(cache=True)
+@compiled_only
 def reactions(g, perm, contacts, u, kv, walls, dt_s):
     """Sum the wall reactions into ``contacts.reaction`` (compressive positive).
 
@@ -460,7 +461,7 @@ def reactions(g, perm, contacts, u, kv, walls, dt_s):
                 _subtract_slide(shear[w], a, i, a, w, walls, contacts, g, p, u, dt_s)
 
 
-@njit(cache=True)
+@compiled_only
 def box_bounds(walls, offsets, lo, hi):
     """The extent of the container along each axis, its walls at ``offsets``
     (for :func:`push_apart_core_overlaps`)."""
@@ -476,7 +477,7 @@ def box_bounds(walls, offsets, lo, hi):
             hi[a] = -o
 
 
-@njit(cache=True)
+@compiled_only
 def push_apart_core_overlaps(x, rc, rp, lo, hi, bar_i, bar_j, nbars, rtol):
     """Fig. 7c: a core overlap beyond ``rtol (Ric_i + Ric_j)`` is undone in the next step.
 
