@@ -45,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from ensemble.compaction import particle_weights_N
-from ensemble.config import ConfigError, apply_overrides, load_config, parse_override
+from ensemble.config import ConfigError, apply_overrides, load_config, parse_override, surface_law
 from ensemble.runner import run_ensemble
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,8 +106,9 @@ def measure(out: Path, cfg) -> pd.DataFrame:
     end = snaps[snaps.snapshot == snaps.snapshot.max()]
     parts = end[end.kind == "particle"]
     w = cfg.scene.width_mm
-    mu = cfg.walls.side_friction if cfg.walls.side == "friction" else (
-        0.0 if cfg.walls.side == "smooth" else np.inf)  # fmt: skip
+    # the side walls' mu as the run reads them (ensemble.config.surface_law): smooth 0, fixed inf
+    law = surface_law(cfg.walls, "side")
+    mu = {"smooth": 0.0, "fixed": np.inf}.get(law, cfg.walls.side_friction)
     rows = []
     for r in runs.index:
         if runs.status[r] != "ok":
