@@ -11,10 +11,11 @@ without wrappers", measures what it saves.
 
 - :func:`kernel`: a kernel that Python calls (and compiled code may): ``njit`` with the on-disk
   cache, without the C-callable wrapper, which nothing here uses.
-- :func:`compiled_only`: a kernel only compiled code calls, without either wrapper. **Calling one
-  from Python crashes the interpreter** (numba/numba#2541), so Python (tests, benchmarks) reaches
-  it through :func:`python_entry`, and tests/test_jit.py fails on any Python code that names one
-  otherwise.
+- :func:`compiled_only`: a private kernel (its name starts with ``_``) that only compiled code
+  calls, without either wrapper. **Calling one from Python crashes the interpreter**
+  (numba/numba#2541), so Python (tests, benchmarks) reaches it through :func:`python_entry`, and
+  tests/test_jit.py fails on any Python code that names one otherwise, and on a public kernel
+  compiled this way (the public names are the API a user may call from Python).
 """
 
 import functools

@@ -736,7 +736,7 @@ def effective_binder_area(d_mm, r1_mm, r2_mm, d_peak=-1.0, lc_peak=0.0):
     return area, darea
 
 
-@compiled_only
+@kernel
 def effective_binder_area_warm(d_mm, r1_mm, r2_mm, d_peak, lc_peak, w_guess):
     """:func:`effective_binder_area` with the angle solve started from ``w_guess`` [rad].
 

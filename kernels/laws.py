@@ -22,7 +22,7 @@ import math
 
 from numba import njit
 
-from kernels._jit import compiled_only, kernel
+from kernels._jit import kernel
 from kernels.contact import effective_binder_area, effective_binder_area_warm
 
 __all__ = [
@@ -80,7 +80,7 @@ def core_radius_mean(rc_i, rc_j):
     return (rc_i * rc_i + rc_j * rc_j) / s
 
 
-@compiled_only
+@kernel
 def core_contact_stiffness(rc_i, rc_j, ks):
     """Core contact stiffness ``k = ks * A_ef,ic`` [N/mm], ``A_ef,ic = pi Rbar^2`` (Eq. 9-10).
 
@@ -95,7 +95,7 @@ def core_contact_stiffness(rc_i, rc_j, ks):
     return ks * math.pi * rbar * rbar
 
 
-@compiled_only
+@kernel
 def binder_stress(d, d_start, rp_i, rp_j, E, eta, dt):
     """Kelvin-Voigt stress of the binder (Eq. 11-12) and its derivative with respect to ``d``.
 
@@ -130,7 +130,7 @@ def binder_force(d, d_start, rp_i, rp_j, E, eta, dt, d_peak=-1.0, lc_peak=0.0):
     return N, kt
 
 
-@compiled_only
+@kernel
 def binder_force_warm(d, d_start, rp_i, rp_j, E, eta, dt, d_peak, lc_peak, w_guess):
     """:func:`binder_force` with the redistribution angle solve started from ``w_guess`` [rad].
 
@@ -160,7 +160,7 @@ def binder_secant_stiffness(d, d_start, rp_i, rp_j, E, eta, dt):
     return sigma * area / (eps * d)
 
 
-@compiled_only
+@kernel
 def virtual_force(d, d_start, kv):
     """Virtual bar (section 3.3): ``N = kv (d_start - d)``, ``kt = kv``.
 
@@ -216,7 +216,7 @@ def bar_force(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak=-1.
     return N, kt, bar_type
 
 
-@compiled_only
+@kernel
 def bar_force_warm(d, d_start, rc_i, rc_j, rp_i, rp_j, ks, E, eta, dt, kv, d_peak, lc_peak, w_guess):
     """:func:`bar_force` with the binder angle solve started from ``w_guess`` [rad].
 

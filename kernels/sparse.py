@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kernels._jit import compiled_only, kernel
+from kernels._jit import kernel
 
 
 def minimum_degree(n: int, edge_i: np.ndarray, edge_j: np.ndarray) -> np.ndarray:
@@ -69,7 +69,7 @@ def ldl_etree(n, Ap, Ai, etree, Lnz, work):
     return total
 
 
-@compiled_only
+@kernel
 def ldl_factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iwork, bwork, fwork, rtol):
     """``A = L D L^T`` of the upper triangle ``(Ap, Ai, Ax)`` (QDLDL_factor, up-looking).
 
@@ -129,7 +129,7 @@ def ldl_factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, iwork, bwork, fwo
     return -1
 
 
-@compiled_only
+@kernel
 def ldl_solve(n, Lp, Li, Lx, Dinv, x):
     """``x = (L D L^T)^-1 x`` in place."""
     for i in range(n):

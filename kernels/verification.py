@@ -25,7 +25,7 @@ from kernels._jit import compiled_only, kernel
 from kernels.records import FRICTION, NO_WALL, SMOOTH
 
 
-@compiled_only
+@kernel
 def wall_offsets(walls, t, out):
     """The offset of every wall at time ``t`` [ticks], into ``out`` (the functions below take them)."""
     for w in range(out.shape[0]):
@@ -64,7 +64,7 @@ def _distance(c, sign, offset):
     return -offset - c
 
 
-@compiled_only
+@kernel
 def assign_supports(x0, rp, walls, off_old, off_new, dt, stol, contacts):
     """Supports at the start of compaction: every particle whose rim touches a wall.
 
@@ -146,7 +146,7 @@ def _subtract_slide(target, k, i, b, w, walls, contacts, g, p, u, dt_s):
         target[k] -= walls.drag[w] / dt_s * (u[i, b] - contacts.prescribed[i, b])
 
 
-@compiled_only
+@kernel
 def friction_loads(g, perm, walls, contacts, u, dt_s):
     """Add the force ``-slip mu N - c u / dt_s`` of every sliding tangential contact to ``g``.
 
@@ -200,7 +200,7 @@ def refresh_supports(x0, rp, walls, off_new, dt, contacts):
                 _add_tangents(i, w, walls, contacts, dt)
 
 
-@compiled_only
+@kernel
 def virtual_wall_bars(x0, rp, walls, off_old, cutoff, contacts):
     """Virtual bars to the container walls (section 3.3 applied to the walls; docs/model.md).
 
@@ -419,7 +419,7 @@ def coulomb_backslide(u, g, perm, walls, contacts, ctol):
     return back_mm, work_mJ
 
 
-@compiled_only
+@kernel
 def reactions(g, perm, contacts, u, kv, walls, dt_s):
     """Sum the wall reactions into ``contacts.reaction`` (compressive positive).
 
@@ -461,7 +461,7 @@ def reactions(g, perm, contacts, u, kv, walls, dt_s):
                 _subtract_slide(shear[w], a, i, a, w, walls, contacts, g, p, u, dt_s)
 
 
-@compiled_only
+@kernel
 def box_bounds(walls, offsets, lo, hi):
     """The extent of the container along each axis, its walls at ``offsets``
     (for :func:`push_apart_core_overlaps`)."""
@@ -477,7 +477,7 @@ def box_bounds(walls, offsets, lo, hi):
             hi[a] = -o
 
 
-@compiled_only
+@kernel
 def push_apart_core_overlaps(x, rc, rp, lo, hi, bar_i, bar_j, nbars, rtol):
     """Fig. 7c: a core overlap beyond ``rtol (Ric_i + Ric_j)`` is undone in the next step.
 

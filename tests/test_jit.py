@@ -66,8 +66,15 @@ def _python_mentions(path, names):
 
 
 def test_the_list_is_not_empty():
-    # the scan below must have something to look for: most kernels are compiled-only
-    assert len(_compiled_only()) > 50
+    # the scan below must have something to look for: most private kernels are compiled-only
+    assert len(_compiled_only()) > 40
+
+
+def test_public_kernels_keep_their_wrapper():
+    # a name without a leading underscore is the kernels' API, which a user may call from Python
+    # (a notebook plotting a bar law): only private kernels may be compiled-only
+    public = sorted(f"kernels.{m}.{n}" for n, m in _compiled_only().items() if not n.startswith("_"))
+    assert not public, f"public kernels compiled without the CPython wrapper: {public}"
 
 
 def test_no_python_code_calls_a_compiled_only_kernel():
