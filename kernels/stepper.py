@@ -23,7 +23,7 @@ from kernels.assembly import assemble, constrain
 from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import NO_WALL, Materials
-from kernels.solve import PIVOT_RTOL, band_cholesky, band_solve
+from kernels.solve import PIVOT_RTOL, _cholesky_2x2, band_solve
 from kernels.sparse import ldl_factor, ldl_pcg, ldl_solve
 from kernels.verification import (
     assign_supports,
@@ -268,7 +268,12 @@ def _factor(work, sparse, abf, ndof, hb, dim):
     not None) as the sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band
     order."""
     if sparse is None:
-        return band_cholesky(abf, ndof, hb, PIVOT_RTOL, work.first, dim)
+        # the loop is planar (run_steps): its 2 x 2 kernel directly, so that band_cholesky's
+        # dispatch does not compile the D x D one into every module of the loop (docs/performance.md,
+        # Cold compile without wrappers)
+        if dim != 2:
+            raise ValueError("_factor: planar lattices only (dim must be 2)")
+        return _cholesky_2x2(abf, ndof, hb, PIVOT_RTOL, work.first)
     _gather(sparse, abf)
     bad = ldl_factor(ndof, sparse.Ap, sparse.Ai, sparse.Ax, sparse.Lp, sparse.Li, sparse.Lx,
                      sparse.D, sparse.Dinv, sparse.Lnz, sparse.etree, sparse.iw, sparse.bw,
