@@ -914,10 +914,14 @@ def _copy_1d(dst, src, m):
 
 @compiled_only
 def _copy_2d(dst, src):
-    """``dst[:] = src`` for (n, D) arrays, as a loop (compiles in a fraction of the slice copy)."""
-    for i in range(src.shape[0]):
-        for a in range(src.shape[1]):
-            dst[i, a] = src[i, a]
+    """``dst[:] = src`` for (n, D) arrays of one shape, as one flat loop over views of both (a
+    fraction of the slice copy's compile time, and of the nested loop's: LLVM vectorises the nest
+    into some 900 LLVM instructions in each module that holds it, the flat loop into some 230). The
+    arrays are C-contiguous; ``reshape`` raises on one that is not rather than copying it."""
+    d = dst.reshape(dst.size)
+    s = src.reshape(src.size)
+    for k in range(s.shape[0]):
+        d[k] = s[k]
 
 
 @compiled_only
