@@ -557,14 +557,14 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     pax = walls.axis[pw] if plate else 0
     psg = walls.sign[pw] if plate else 1.0
     npl = 0
-    if plate:
+    if loading is not None and plate:
         for i in range(n):
             if sup[i, pax] == pw:
                 npl += 1
         if npl == 0:
             plate = False  # off the packing: run_steps seats it at the next step
     nvi = 0
-    if plate:
+    if loading is not None and plate:
         for i in range(n):
             if contacts.virtual[i, pax] == pw:
                 nvi += 1
@@ -573,7 +573,7 @@ def _newton(x0, u, bars, nb, lattice, particles, materials, numerics, dt_s, wall
     plrow = np.zeros(ndof if plate else 1, np.bool_)
     cvec = np.zeros(ndof if plate else 1)
     bvec = np.zeros(ndof if plate else 1)
-    if plate:
+    if loading is not None and plate:
         k = 0
         for i in range(n):
             if sup[i, pax] == pw:
