@@ -52,6 +52,6 @@ def python_entry(dispatcher):
     py_func = getattr(dispatcher, "py_func", None)
     if py_func is None or config.DISABLE_JIT:
         return dispatcher
+    # targetoptions hold the compile options (fastmath, ...), not ``cache``: njit here caches nothing
     options = {k: v for k, v in dispatcher.targetoptions.items() if k not in _NO_WRAPPERS}
-    options.pop("cache", None)
     return njit(**options)(py_func)

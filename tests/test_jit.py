@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from numba.core.registry import CPUDispatcher
 
-import kernels
 from kernels._jit import python_entry
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -121,4 +120,3 @@ def test_python_entry_runs_the_kernel():
 def test_entry_points_keep_their_wrapper(name):
     # what ensemble/ calls from Python is compiled with the CPython wrapper
     assert name not in _compiled_only()
-    assert kernels is not None
