@@ -1044,6 +1044,210 @@ MAX_CAP_SWITCHES = 2
 RECORD_LOG_SHARE = 0.05
 
 
+@compiled_only
+def _jump_or_pass(fail_code, u, rp, dt, dt_floor, relaxing, state, failure, fext, bars, nb, fsum, kv,
+                  off_old, off_new, plate, pw, cap_inc):
+    """The step control's answer to an attempt that ended in ``fail_code``: TOO_FAR for a particle
+    that moved more than MAX_MOVE of its radius, and RETRY for a rearrangement pass (a jump, a
+    pass to tighten, or a Newton solve that stalled at the floor of the sub-steps); otherwise
+    ``fail_code`` as it came. Marks the farthest particle in ``failure`` (docs/robustness.md)."""
+    worst = 0.0  # the largest (motion / (MAX_MOVE Rp))^2, of the last iterate if not converged
+    iworst = 0  # its particle
+    if fail_code == DONE or fail_code == NO_CONVERGENCE:
+        for i in range(u.shape[0]):
+            s = 0.0
+            for a in range(u.shape[1]):
+                s += u[i, a] * u[i, a]
+            q = s / (MAX_MOVE * rp[i]) ** 2
+            if q > worst:
+                worst = q
+                iworst = i
+        if worst > 1.0 and fail_code == DONE:
+            fail_code = TOO_FAR
+    # A Newton solve that does not converge at the floor of the sub-steps, where halving is
+    # over, is heading for a jump too, if a smaller one: a loaded particle that lost a contact
+    # and that the others fling across their stiff (eta / dt) dashpots, every iterate far
+    # from balance (docs/robustness.md, item 14). The last resort before the stop is the
+    # rearrangement passes, as for a jump, with tethers on the particles that moved more than
+    # half as far as the farthest in the last iterate (at most RELAX_MOVE of a radius).
+    stalled = fail_code == NO_CONVERGENCE and np.isfinite(worst) and 0.5 * dt < dt_floor
+    if worst > 1.0 or stalled:
+        failure.particle[0] = iworst
+    tie = min(RELAX_MOVE, 0.5 * MAX_MOVE * np.sqrt(worst))  # a stalled solve's tether share
+    if (fail_code == TOO_FAR or stalled) and relaxing and state.tightened[0] < MAX_TIGHTEN:
+        # a pass moved a particle too far (or did not converge): tighten the tethers and solve
+        # the pass again
+        _particle_loads(fext, bars, nb, fsum)
+        _tighten(u, rp, fsum, kv, state.tether, tie if stalled else MAX_MOVE, TIGHTEN)
+        state.tightened[0] += 1
+        fail_code = RETRY
+    elif (fail_code == TOO_FAR or stalled or (fail_code == NO_CONVERGENCE and worst > 1.0
+                                              and np.isfinite(worst))) and not relaxing:
+        # a jump, or a Newton solve that did not converge because it was heading for one
+        ratio = np.sqrt(worst)
+        go = False
+        winc = 0.0  # the walls' largest increment in the step
+        for w in range(off_new.shape[0]):
+            d = abs(off_new[w] - off_old[w])
+            if plate and w == pw:
+                # a load-controlled plate moves with a jump under it rather than driving it:
+                # it counts for no more than its speed limit allows over the step
+                d = min(d, cap_inc)
+            winc = max(winc, d)
+        if (state.rested[0] == 0 and state.passes[0] < MAX_PASSES
+                and ratio * MAX_MOVE * rp[failure.particle[0]] > JUMP * winc):
+            if state.relax_dt[0] > 0.0 and dt <= state.relax_dt[0] * (1.0 + 1e-12):
+                go = True  # already found not to shrink at this sub-step
+            elif state.far_ratio[0] > 0.0 and ratio > SHRINK * state.far_ratio[0]:
+                go = True  # halving the step did not shrink the jump
+            elif 0.5 * dt < dt_floor:
+                go = True  # the last resort below the cut-back floor
+        state.far_ratio[0] = ratio
+        if go:
+            if dt > state.relax_dt[0]:
+                state.relax_dt[0] = dt
+            _particle_loads(fext, bars, nb, fsum)
+            _tighten(u, rp, fsum, kv, state.tether, tie if stalled else RELAX_MOVE, 1.0)
+            state.relaxing[0] = 1
+            state.tightened[0] = 0
+            fail_code = RETRY
+    elif fail_code != DONE:
+        state.far_ratio[0] = 0.0
+    return fail_code
+
+
+@compiled_only
+def _relax_tethers(fext, bars, nb, fsum, state, pos, x0, u, rp):
+    """Accept a rearrangement pass: the particles move to ``x0 + u`` and each tether is resized
+    (RELAX_MOVE, REST_SHARE). Returns whether the packing is at rest."""
+    # Each tether is resized to the force it held over RELAX_MOVE Rp, so that the next
+    # pass moves its particle about that far again; the packing is at rest when no tether
+    # holds more than REST_SHARE of its particle's load (the bars hold them all).
+    _particle_loads(fext, bars, nb, fsum)
+    rest = state.tightened[0] == 0
+    for i in range(u.shape[0]):
+        s = 0.0
+        for a in range(u.shape[1]):
+            pos[i, a] = x0[i, a] + u[i, a]
+            s += u[i, a] * u[i, a]
+        c = state.tether[i]
+        if c > 0.0:
+            held = c * np.sqrt(s)
+            if held > REST_SHARE * fsum[i]:
+                rest = False
+                state.tether[i] = held / (RELAX_MOVE * rp[i])
+            else:
+                state.tether[i] = 0.0  # it holds almost nothing: untie
+    return rest
+
+
+@compiled_only
+def _next_dt(state, schedule, predictor, dt, dt_floor, adaptive, err):
+    """Count an accepted step of ``dt`` [ticks] and set the next one in ``state.dt``: from the
+    error estimate ``err`` (over the tolerance) for adaptive steps, else grown back towards
+    ``schedule.dt`` after GROW_AFTER successes of a cut-back's sub-step."""
+    if dt < schedule.dt * (1.0 - 1e-12):
+        state.substeps[0] += 1
+    if dt < state.min_dt[0]:
+        state.min_dt[0] = dt
+    if dt > state.max_dt[0]:
+        state.max_dt[0] = dt
+    if adaptive:
+        # the next step from this one's error estimate; a step cut short by a record or a
+        # stop does not shrink the next one on its own account
+        if state.jumped[0] != 0 or (err > 1.0 and state.err_rej[0] > 0.0):
+            fac = 1.0  # a jump's step, or the step after it: the same step again
+            state.jumped[0] = 1 - state.jumped[0]
+        elif predictor.count[0] >= PRED_NEEDS[1]:
+            fac = _step_factor(err)
+        else:
+            fac = 1.0  # no estimate yet
+        new_dt = dt * fac
+        if dt < state.dt[0] * (1.0 - 1e-12):
+            new_dt = min(state.dt[0], new_dt)
+        state.successes[0] += 1
+        if state.successes[0] < GROW_AFTER and new_dt > dt:
+            new_dt = dt  # no growth right after a cut-back or a refusal
+        state.dt[0] = min(max(new_dt, dt_floor), schedule.dt_max)
+        state.err_rej[0] = 0.0
+    elif state.dt[0] < schedule.dt:
+        # the sub-step grows back after GROW_AFTER successes in a row
+        state.successes[0] += 1
+        if state.successes[0] >= GROW_AFTER:
+            state.dt[0] = min(2.0 * state.dt[0], schedule.dt)
+            state.successes[0] = 0
+
+
+@compiled_only
+def _learn_predictor(predictor, wts, perr, u, sup, pos, x0, dt):
+    """After an accepted step: pick the predictor that foresaw its free increments best, move the
+    particles to ``x0 + u`` and add the step to the predictor's history."""
+    hist = predictor.hist
+    # score the predictor candidates on this step's free increments, then add it to the history
+    for k in range(N_PRED_KINDS):
+        perr[k] = 0.0
+    for i in range(u.shape[0]):
+        for k in range(N_PRED_KINDS):
+            s = 0.0
+            for a in range(u.shape[1]):
+                free = u[i, a] if sup[i, a] == NO_WALL else 0.0
+                ea = free - _predict(hist, wts, i, a, k)
+                s += ea * ea
+            perr[k] += s
+    best = 0
+    for k in range(1, N_PRED_KINDS):
+        if predictor.count[0] >= PRED_NEEDS[k] and perr[k] < perr[best]:
+            best = k
+    predictor.kind[0] = best
+    for i in range(u.shape[0]):
+        for a in range(u.shape[1]):
+            pos[i, a] = x0[i, a] + u[i, a]
+            for k in range(hist.shape[0] - 1, 0, -1):
+                hist[k, i, a] = hist[k - 1, i, a]
+            hist[0, i, a] = u[i, a] if sup[i, a] == NO_WALL else 0.0
+    for k in range(hist.shape[0] - 1, 0, -1):
+        predictor.dts[k] = predictor.dts[k - 1]
+    predictor.dts[0] = dt
+    predictor.count[0] += 1
+
+
+@compiled_only
+def _coulomb_stats(state, work, lattice, walls, contacts, u, ctol, tol_f):
+    """Coulomb's cone at an accepted solve: the largest excess and back-slide, and the violations
+    of more than ``tol_f`` [N] (kernels.verification.coulomb_excess, coulomb_backslide)."""
+    excess = coulomb_excess(work.g, lattice.perm, walls, contacts)
+    if excess > state.coulomb_excess[0]:
+        state.coulomb_excess[0] = excess
+    if excess > state.coulomb_row[0]:
+        state.coulomb_row[0] = excess
+    if excess > tol_f:
+        state.coulomb_violations[0] += 1
+    back, back_w = coulomb_backslide(u, work.g, lattice.perm, walls, contacts, ctol)
+    if back > state.coulomb_backslide[0]:
+        state.coulomb_backslide[0] = back
+    if back_w > state.coulomb_backslide_work[0]:
+        state.coulomb_backslide_work[0] = back_w
+
+
+@compiled_only
+def _plate_accept(loading, walls, off_new, off_old, pw, dt, force, capped):
+    """Load control: the plate stays where the accepted step left it, and its history (the
+    prediction of the next step) and counters learn the step."""
+    inc = off_new[pw] - off_old[pw]
+    walls.offset[pw] = off_new[pw]
+    for k in range(loading.hist.shape[0] - 1, 0, -1):
+        loading.hist[k] = loading.hist[k - 1]
+        loading.dts[k] = loading.dts[k - 1]
+    loading.hist[0] = inc
+    loading.dts[0] = dt
+    loading.count[0] += 1
+    loading.speed[0] = abs(inc) / dt
+    loading.applied[0] = force
+    loading.capped[0] = 1 if capped else 0
+    if capped:
+        loading.capped_steps[0] += 1
+
+
 @kernel
 def run_steps(
     pos, particles, lattice, walls, contacts, materials, numerics, schedule, state, predictor,
@@ -1370,68 +1574,9 @@ def run_steps(
             cutoff *= numerics.cutoff_growth
         state.newton[0] += it_step
         relaxing = state.relaxing[0] != 0
-        worst = 0.0  # the largest (motion / (MAX_MOVE Rp))^2, of the last iterate if not converged
-        iworst = 0  # its particle
-        if fail_code == DONE or fail_code == NO_CONVERGENCE:
-            for i in range(n):
-                s = 0.0
-                for a in range(dim):
-                    s += u[i, a] * u[i, a]
-                q = s / (MAX_MOVE * rp[i]) ** 2
-                if q > worst:
-                    worst = q
-                    iworst = i
-            if worst > 1.0 and fail_code == DONE:
-                fail_code = TOO_FAR
-        # A Newton solve that does not converge at the floor of the sub-steps, where halving is
-        # over, is heading for a jump too, if a smaller one: a loaded particle that lost a contact
-        # and that the others fling across their stiff (eta / dt) dashpots, every iterate far
-        # from balance (docs/robustness.md, item 14). The last resort before the stop is the
-        # rearrangement passes, as for a jump, with tethers on the particles that moved more than
-        # half as far as the farthest in the last iterate (at most RELAX_MOVE of a radius).
-        stalled = fail_code == NO_CONVERGENCE and np.isfinite(worst) and 0.5 * dt < dt_floor
-        if worst > 1.0 or stalled:
-            failure.particle[0] = iworst
-        tie = min(RELAX_MOVE, 0.5 * MAX_MOVE * np.sqrt(worst))  # a stalled solve's tether share
-        if (fail_code == TOO_FAR or stalled) and relaxing and state.tightened[0] < MAX_TIGHTEN:
-            # a pass moved a particle too far (or did not converge): tighten the tethers and solve
-            # the pass again
-            _particle_loads(particles.fext, bars, nb, fsum)
-            _tighten(u, rp, fsum, mat.kv, state.tether, tie if stalled else MAX_MOVE, TIGHTEN)
-            state.tightened[0] += 1
-            fail_code = RETRY
-        elif (fail_code == TOO_FAR or stalled or (fail_code == NO_CONVERGENCE and worst > 1.0
-                                                  and np.isfinite(worst))) and not relaxing:
-            # a jump, or a Newton solve that did not converge because it was heading for one
-            ratio = np.sqrt(worst)
-            go = False
-            winc = 0.0  # the walls' largest increment in the step
-            for w in range(n_walls):
-                d = abs(off_new[w] - off_old[w])
-                if plate and w == pw:
-                    # a load-controlled plate moves with a jump under it rather than driving it:
-                    # it counts for no more than its speed limit allows over the step
-                    d = min(d, cap_inc)
-                winc = max(winc, d)
-            if (state.rested[0] == 0 and state.passes[0] < MAX_PASSES
-                    and ratio * MAX_MOVE * rp[failure.particle[0]] > JUMP * winc):
-                if state.relax_dt[0] > 0.0 and dt <= state.relax_dt[0] * (1.0 + 1e-12):
-                    go = True  # already found not to shrink at this sub-step
-                elif state.far_ratio[0] > 0.0 and ratio > SHRINK * state.far_ratio[0]:
-                    go = True  # halving the step did not shrink the jump
-                elif 0.5 * dt < dt_floor:
-                    go = True  # the last resort below the cut-back floor
-            state.far_ratio[0] = ratio
-            if go:
-                if dt > state.relax_dt[0]:
-                    state.relax_dt[0] = dt
-                _particle_loads(particles.fext, bars, nb, fsum)
-                _tighten(u, rp, fsum, mat.kv, state.tether, tie if stalled else RELAX_MOVE, 1.0)
-                state.relaxing[0] = 1
-                state.tightened[0] = 0
-                fail_code = RETRY
-        elif fail_code != DONE:
-            state.far_ratio[0] = 0.0
+        fail_code = _jump_or_pass(fail_code, u, rp, dt, dt_floor, relaxing, state, failure,
+                                  particles.fext, bars, nb, fsum, mat.kv, off_old, off_new,
+                                  plate, pw, cap_inc)
         cut = fail_code != DONE and fail_code != RETRY and 0.5 * dt >= dt_floor
         reject = False
         err = 0.0  # the step's error estimate over the tolerance (adaptive steps)
@@ -1477,81 +1622,10 @@ def run_steps(
         state.far_ratio[0] = 0.0
         rest = False
         if relaxing:
-            # Each tether is resized to the force it held over RELAX_MOVE Rp, so that the next
-            # pass moves its particle about that far again; the packing is at rest when no tether
-            # holds more than REST_SHARE of its particle's load (the bars hold them all).
-            _particle_loads(particles.fext, bars, nb, fsum)
-            rest = state.tightened[0] == 0
-            for i in range(n):
-                s = 0.0
-                for a in range(dim):
-                    pos[i, a] = x0[i, a] + u[i, a]
-                    s += u[i, a] * u[i, a]
-                c = state.tether[i]
-                if c > 0.0:
-                    held = c * np.sqrt(s)
-                    if held > REST_SHARE * fsum[i]:
-                        rest = False
-                        state.tether[i] = held / (RELAX_MOVE * rp[i])
-                    else:
-                        state.tether[i] = 0.0  # it holds almost nothing: untie
+            rest = _relax_tethers(particles.fext, bars, nb, fsum, state, pos, x0, u, rp)
         else:
-            if dt < schedule.dt * (1.0 - 1e-12):
-                state.substeps[0] += 1
-            if dt < state.min_dt[0]:
-                state.min_dt[0] = dt
-            if dt > state.max_dt[0]:
-                state.max_dt[0] = dt
-            if adaptive:
-                # the next step from this one's error estimate; a step cut short by a record or a
-                # stop does not shrink the next one on its own account
-                if state.jumped[0] != 0 or (err > 1.0 and state.err_rej[0] > 0.0):
-                    fac = 1.0  # a jump's step, or the step after it: the same step again
-                    state.jumped[0] = 1 - state.jumped[0]
-                elif predictor.count[0] >= PRED_NEEDS[1]:
-                    fac = _step_factor(err)
-                else:
-                    fac = 1.0  # no estimate yet
-                new_dt = dt * fac
-                if dt < state.dt[0] * (1.0 - 1e-12):
-                    new_dt = min(state.dt[0], new_dt)
-                state.successes[0] += 1
-                if state.successes[0] < GROW_AFTER and new_dt > dt:
-                    new_dt = dt  # no growth right after a cut-back or a refusal
-                state.dt[0] = min(max(new_dt, dt_floor), schedule.dt_max)
-                state.err_rej[0] = 0.0
-            elif state.dt[0] < schedule.dt:
-                # the sub-step grows back after GROW_AFTER successes in a row
-                state.successes[0] += 1
-                if state.successes[0] >= GROW_AFTER:
-                    state.dt[0] = min(2.0 * state.dt[0], schedule.dt)
-                    state.successes[0] = 0
-            # score the predictor candidates on this step's free increments, then add it to the history
-            for k in range(N_PRED_KINDS):
-                perr[k] = 0.0
-            for i in range(n):
-                for k in range(N_PRED_KINDS):
-                    s = 0.0
-                    for a in range(dim):
-                        free = u[i, a] if sup[i, a] == NO_WALL else 0.0
-                        ea = free - _predict(hist, wts, i, a, k)
-                        s += ea * ea
-                    perr[k] += s
-            best = 0
-            for k in range(1, N_PRED_KINDS):
-                if predictor.count[0] >= PRED_NEEDS[k] and perr[k] < perr[best]:
-                    best = k
-            predictor.kind[0] = best
-            for i in range(n):
-                for a in range(dim):
-                    pos[i, a] = x0[i, a] + u[i, a]
-                    for k in range(hist.shape[0] - 1, 0, -1):
-                        hist[k, i, a] = hist[k - 1, i, a]
-                    hist[0, i, a] = u[i, a] if sup[i, a] == NO_WALL else 0.0
-            for k in range(hist.shape[0] - 1, 0, -1):
-                predictor.dts[k] = predictor.dts[k - 1]
-            predictor.dts[0] = dt
-            predictor.count[0] += 1
+            _next_dt(state, schedule, predictor, dt, dt_floor, adaptive, err)
+            _learn_predictor(predictor, wts, perr, u, sup, pos, x0, dt)
             if state.passes[0] > 0 or state.relax_dt[0] > 0.0:  # the step is through: untie
                 for i in range(n):
                     state.tether[i] = 0.0
@@ -1562,32 +1636,9 @@ def run_steps(
                 state.max_residual[0] = res
             state.last_residual[0] = res
             if friction is not None:  # Coulomb's cone at the accepted solve (passes included)
-                excess = coulomb_excess(work.g, lattice.perm, walls, contacts)
-                if excess > state.coulomb_excess[0]:
-                    state.coulomb_excess[0] = excess
-                if excess > state.coulomb_row[0]:
-                    state.coulomb_row[0] = excess
-                if excess > numerics.tol * fref:
-                    state.coulomb_violations[0] += 1
-                back, back_w = coulomb_backslide(u, work.g, lattice.perm, walls, contacts, ctol)
-                if back > state.coulomb_backslide[0]:
-                    state.coulomb_backslide[0] = back
-                if back_w > state.coulomb_backslide_work[0]:
-                    state.coulomb_backslide_work[0] = back_w
+                _coulomb_stats(state, work, lattice, walls, contacts, u, ctol, numerics.tol * fref)
             if loading is not None and plate:  # the plate stays where the step left it
-                inc = off_new[pw] - off_old[pw]
-                walls.offset[pw] = off_new[pw]
-                for k in range(loading.hist.shape[0] - 1, 0, -1):
-                    loading.hist[k] = loading.hist[k - 1]
-                    loading.dts[k] = loading.dts[k - 1]
-                loading.hist[0] = inc
-                loading.dts[0] = dt
-                loading.count[0] += 1
-                loading.speed[0] = abs(inc) / dt
-                loading.applied[0] = force
-                loading.capped[0] = 1 if capped else 0
-                if capped:
-                    loading.capped_steps[0] += 1
+                _plate_accept(loading, walls, off_new, off_old, pw, dt, force, capped)
         box_bounds(walls, off_new, lo, hi)
         worst = push_apart_core_overlaps(pos, rc, rp, lo, hi, bars.i, bars.j, nb,
                                          numerics.overlap_rtol)
