@@ -25,7 +25,7 @@ argument before typing, so a scene's loop is compiled without the code it does n
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -177,7 +177,7 @@ class Work(NamedTuple):
 
 
 class Sparse(NamedTuple):
-    """The sparse L D L^T of a large lattice (kernels.sparse, compaction.sparse_min_dof).
+    """The sparse L D L^T of a large lattice (kernels.supernodal, compaction.sparse_min_dof).
 
     A small lattice passes ``None`` instead, and the kernels that take it are compiled without the
     sparse path (docs/performance.md, Cold compile): the band factor in ``Work.abf`` is then the
@@ -191,18 +191,10 @@ class Sparse(NamedTuple):
     q: np.ndarray  # (ndof,) band row -> sparse row
     qi: np.ndarray  # (ndof,) sparse row -> band row
     Ax: np.ndarray
-    Lp: np.ndarray
-    Li: np.ndarray
-    Lx: np.ndarray
-    D: np.ndarray
-    Dinv: np.ndarray
-    Lnz: np.ndarray
-    etree: np.ndarray
-    iw: np.ndarray  # (3 ndof,) int work
-    bw: np.ndarray  # (ndof,) bool work
-    fw: np.ndarray  # (ndof,) float work
+    sn: Any  # kernels.supernodal.Supernodes: the supernodal factor's structure, blocks and work
+    fw: np.ndarray  # (ndof,) float work (a right side of the conjugate gradients)
     x: np.ndarray  # (ndof,) a right side in the sparse order
-    cg: np.ndarray  # (4, ndof) the preconditioned conjugate gradients' vectors (kernels.sparse)
+    cg: np.ndarray  # (4, ndof) the preconditioned conjugate gradients' vectors (kernels.supernodal)
 
 
 class Predictor(NamedTuple):
@@ -421,19 +413,15 @@ def new_work(ndof: int, hb: int, bands=None) -> Work:
 
 
 def new_sparse(ndof: int, structure) -> Sparse:
-    """The sparse factor's buffers for a large lattice; ``structure``: ``(Ap, Ai, br, bk, q, etree,
-    Lnz)`` of kernels.sparse (ensemble.compaction._sparse_structure)."""
-    Ap, Ai, br, bk, q, etree, Lnz = structure
+    """The sparse factor's buffers for a large lattice; ``structure``: ``(Ap, Ai, br, bk, q, sn)``,
+    the pattern of kernels.sparse.band_pattern and its kernels.supernodal.Supernodes
+    (ensemble.compaction._sparse_structure)."""
+    Ap, Ai, br, bk, q, sn = structure
     qi = np.empty_like(q)
     qi[q] = np.arange(ndof)
-    Lp = np.zeros(ndof + 1, np.int64)
-    Lp[1:] = np.cumsum(Lnz)
-    nnz = max(int(Lp[-1]), 1)
     return Sparse(
-        Ap=Ap, Ai=Ai, br=br, bk=bk, q=q, qi=qi, Ax=np.zeros(len(Ai)), Lp=Lp,
-        Li=np.zeros(nnz, np.int64), Lx=np.zeros(nnz), D=np.zeros(ndof), Dinv=np.zeros(ndof),
-        Lnz=Lnz, etree=etree, iw=np.zeros(3 * ndof, np.int64), bw=np.zeros(ndof, np.bool_),
-        fw=np.zeros(ndof), x=np.zeros(ndof), cg=np.zeros((4, ndof)),
+        Ap=Ap, Ai=Ai, br=br, bk=bk, q=q, qi=qi, Ax=np.zeros(len(Ai)), sn=sn, fw=np.zeros(ndof),
+        x=np.zeros(ndof), cg=np.zeros((4, ndof)),
     )  # fmt: skip
 
 

@@ -1,16 +1,21 @@
-"""Sparse LDL^T factorisation of the lattice tangent for large boxes (docs/performance.md, Scale).
+"""The sparse path's pattern and order for large boxes, and the up-looking L D L^T that was its factor
+(docs/performance.md, Scale).
 
 The banded profile Cholesky of :mod:`kernels.solve` costs ``n hb^2`` with a half-band ``hb`` that
 grows as ``sqrt(n)`` on a 2D lattice: ``n^2``. Above ``compaction.sparse_min_dof`` degrees of
-freedom (2000 by default: the measured crossover of the two factors' times,
-benchmarks/fill_orderings.py; the band wins at 270, ties near 1,000-2,000, loses 6 x at 16,800) the
-tangent is factored instead in a fill-reducing order (minimum degree on the lattice graph, computed
-at each rebuild of the triangulation: :func:`minimum_degree`), as ``K = L D L^T`` with the
-up-looking algorithm of QDLDL (Stellato, Banjac, Goulart, Bemporad and Boyd, OSQP, Math. Prog.
-Comp. 12, 2020, and github.com/osqp/qdldl), whose symbolic step is the elimination tree of Liu
-(SIAM J. Matrix Anal. Appl. 11, 1990; Davis, Direct Methods for Sparse Linear Systems, SIAM 2006,
-ch. 4). The matrix is still assembled into the band (the rest of the solve reads it there); its
-upper triangle is gathered into the sparse order before each factorisation.
+freedom (400 by default, docs/performance.md, Scale) the tangent is factored instead in a
+fill-reducing order (minimum degree on the lattice graph, computed at each rebuild of the
+triangulation: :func:`minimum_degree`), on the upper-triangle pattern of :func:`band_pattern`, by
+the supernodal ``K = L D L^T`` of :mod:`kernels.supernodal` (since the twenty-fourth session). The
+matrix is still assembled into the band (the rest of the solve reads it there); its upper triangle
+is gathered into the sparse order before each factorisation.
+
+:func:`ldl_factor` and :func:`ldl_solve` are the up-looking algorithm of QDLDL (Stellato, Banjac,
+Goulart, Bemporad and Boyd, OSQP, Math. Prog. Comp. 12, 2020, and github.com/osqp/qdldl), whose
+symbolic step (:func:`ldl_etree`) is the elimination tree of Liu (SIAM J. Matrix Anal. Appl. 11,
+1990; Davis, Direct Methods for Sparse Linear Systems, SIAM 2006, ch. 4). The supernodal factor
+builds on :func:`ldl_etree`, and the simpler up-looking pair is the reference it is tested against
+(tests/test_supernodal.py) and timed against (benchmarks/supernodal.py).
 
 The pivot test is the band factor's: a pivot ``D[k]`` below ``PIVOT_RTOL`` of its row's diagonal
 marks a mechanism (kernels.solve).
@@ -244,67 +249,3 @@ def sym_matvec(n, Ap, Ai, Ax, x, y):
             if i != j:
                 s += a * x[i]
         y[j] += s
-
-
-@kernel
-def ldl_pcg(n, Ap, Ai, Ax, Lp, Li, Lx, Dinv, b, x, cg, atol, max_it):
-    """``A x = b`` by conjugate gradients preconditioned with the factor ``L D L^T`` of a nearby
-    matrix (Hestenes and Stiefel 1952; the preconditioned form: Saad, Iterative Methods for Sparse
-    Linear Systems, 2nd ed., SIAM 2003, Algorithm 9.1). ``A`` is the upper triangle ``(Ap, Ai, Ax)``
-    (symmetric positive definite), ``cg`` (4, n) work space; ``x`` starts at 0.
-
-    Returns the iterations that brought ``|b - A x|`` (the true residual, recomputed when the
-    recurrence's meets ``atol``) to ``atol`` or below, or -1 if ``max_it`` did not, the true
-    residual did not follow the recurrence's, or a direction of non-positive curvature showed
-    (``A`` is not positive definite).
-    """
-    r = cg[0]
-    z = cg[1]
-    p = cg[2]
-    q = cg[3]
-    rr = 0.0
-    for i in range(n):
-        x[i] = 0.0
-        r[i] = b[i]
-        rr += b[i] * b[i]
-    if np.sqrt(rr) <= atol:
-        return 0
-    for i in range(n):
-        z[i] = r[i]
-    ldl_solve(n, Lp, Li, Lx, Dinv, z)
-    rz = 0.0
-    for i in range(n):
-        p[i] = z[i]
-        rz += r[i] * z[i]
-    for it in range(1, max_it + 1):
-        sym_matvec(n, Ap, Ai, Ax, p, q)
-        pq = 0.0
-        for i in range(n):
-            pq += p[i] * q[i]
-        if not pq > 0.0:
-            return -1
-        alpha = rz / pq
-        rr = 0.0
-        for i in range(n):
-            x[i] += alpha * p[i]
-            r[i] -= alpha * q[i]
-            rr += r[i] * r[i]
-        if np.sqrt(rr) <= atol:
-            # the recurrence's residual drifts from the true one by round-off times the condition
-            # number (1e-5 against 1e-6 asked at a 1e9 stiffness spread): accept on the true one
-            sym_matvec(n, Ap, Ai, Ax, x, q)
-            rt = 0.0
-            for i in range(n):
-                rt += (b[i] - q[i]) ** 2
-            return it if np.sqrt(rt) <= atol else -1
-        for i in range(n):
-            z[i] = r[i]
-        ldl_solve(n, Lp, Li, Lx, Dinv, z)
-        rz_new = 0.0
-        for i in range(n):
-            rz_new += r[i] * z[i]
-        beta = rz_new / rz
-        rz = rz_new
-        for i in range(n):
-            p[i] = z[i] + beta * p[i]
-    return -1

@@ -24,7 +24,7 @@ from kernels.lattice import brace_bars, delaunay_still_valid, filter_bars
 from kernels.laws import BAR_NONE, geometric_type
 from kernels.records import NO_WALL, Materials
 from kernels.solve import PIVOT_RTOL, _cholesky_2x2, band_solve
-from kernels.sparse import ldl_factor, ldl_pcg, ldl_solve
+from kernels.supernodal import supernodal_factor, supernodal_pcg, supernodal_solve
 from kernels.verification import (
     assign_supports,
     box_bounds,
@@ -265,8 +265,8 @@ def _gather(sparse, ab):
 @kernel
 def _factor(work, sparse, abf, ndof, hb, dim):
     """Factor the constrained tangent in ``abf``: in place in the band, or (a ``sparse`` record,
-    not None) as the sparse L D L^T of kernels.sparse. Returns -1, or the failing row of the band
-    order."""
+    not None) as the supernodal L D L^T of kernels.supernodal. Returns -1, or the failing row of the
+    band order."""
     if sparse is None:
         # the loop is planar (run_steps): its 2 x 2 kernel directly, so that band_cholesky's
         # dispatch does not compile the D x D one into every module of the loop (docs/performance.md,
@@ -275,9 +275,7 @@ def _factor(work, sparse, abf, ndof, hb, dim):
             raise ValueError("_factor: planar lattices only (dim must be 2)")
         return _cholesky_2x2(abf, ndof, hb, PIVOT_RTOL, work.first)
     _gather(sparse, abf)
-    bad = ldl_factor(ndof, sparse.Ap, sparse.Ai, sparse.Ax, sparse.Lp, sparse.Li, sparse.Lx,
-                     sparse.D, sparse.Dinv, sparse.Lnz, sparse.etree, sparse.iw, sparse.bw,
-                     sparse.fw, PIVOT_RTOL)  # fmt: skip
+    bad = supernodal_factor(sparse.sn, sparse.Ax, PIVOT_RTOL)
     return -1 if bad < 0 else sparse.qi[bad]
 
 
@@ -290,7 +288,7 @@ def _solve(work, sparse, abf, ndof, hb, x):
     y = sparse.x
     for r in range(ndof):
         y[sparse.q[r]] = x[r]
-    ldl_solve(ndof, sparse.Lp, sparse.Li, sparse.Lx, sparse.Dinv, y)
+    supernodal_solve(sparse.sn, y)
     for r in range(ndof):
         x[r] = y[sparse.q[r]]
 
@@ -324,12 +322,12 @@ def _krylov(sparse, ab, ndof, g, fixed, du, atol, max_it):
     preconditioned with the sparse factor at hand (KRYLOV_ETA); returns the iterations, or -1 if
     ``max_it`` did not reach ``atol`` (then ``du`` is undefined and the tangent must be factored)."""
     _gather(sparse, ab)
-    b = sparse.fw  # the factor's float work, free between factorisations (ldl_factor zeroes it)
+    b = sparse.fw
     for r in range(ndof):
         b[sparse.q[r]] = 0.0 if fixed[r] else g[r]
     y = sparse.x
-    its = ldl_pcg(ndof, sparse.Ap, sparse.Ai, sparse.Ax, sparse.Lp, sparse.Li, sparse.Lx,
-                  sparse.Dinv, b, y, sparse.cg, atol, max_it)  # fmt: skip
+    its = supernodal_pcg(ndof, sparse.Ap, sparse.Ai, sparse.Ax, sparse.sn, b, y, sparse.cg, atol,
+                         max_it)  # fmt: skip
     if its < 0:
         return -1
     for r in range(ndof):

@@ -1,4 +1,5 @@
-"""The sparse L D L^T of large lattices (kernels.sparse; docs/performance.md, Scale) against numpy
+"""The sparse L D L^T of large lattices (kernels.sparse's pattern, kernels.supernodal's factor;
+docs/performance.md, Scale) against numpy
 and scipy on lattice matrices, the stiff contrasts of docs/robustness.md included, and the band
 factor's answers in a compaction."""
 
@@ -84,7 +85,7 @@ def test_minimum_degree_is_a_permutation_and_cuts_the_fill():
     assert np.array_equal(np.sort(order), np.arange(len(x)))
     bad, (_, sparse) = _factor(tri, ab, hb)
     assert bad == -1
-    assert sparse.Lp[-1] < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
+    assert sparse.sn.Lnz.sum() < 0.6 * (ab.shape[0] * hb)  # the band's entries below the diagonal
 
 
 @pytest.mark.parametrize("contrast", [1.0, 1e9, 1e11])
@@ -170,7 +171,7 @@ def test_conjugate_gradients_on_the_kept_factor_meet_newton_s_tolerance():
 
 @pytest.mark.parametrize("contrast, stiff", [(1.0, 1e6), (1e9, 1e6), (1e9, 1e10)])
 def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
-    """kernels.sparse.ldl_pcg on a lattice matrix ``K1`` preconditioned with the factor of a
+    """kernels.supernodal.supernodal_pcg on a lattice matrix ``K1`` preconditioned with the factor of a
     nearby ``K0`` (K1 = K0 with five edges ``stiff`` stiffer: contacts closing, a rank-5 change),
     on lattices of edge stiffnesses spread over ``contrast`` (docs/robustness.md), and sym_matvec
     against the dense product. With the exact factor (K0 itself) one iteration solves it (at a
@@ -180,7 +181,8 @@ def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
     returns, an answer is never wrong: either -1 (the stepper then factors K1) or the true
     residual ``|K1 x - b|`` within the 1e-6 |b| asked (at contrast 1e9 the recurrence's residual
     met it while the true one was 1e-5: refused; at 1e10 more stiff no convergence: -1)."""
-    from kernels.sparse import ldl_pcg, sym_matvec
+    from kernels.sparse import sym_matvec
+    from kernels.supernodal import supernodal_pcg
 
     x, y, tri, ab0, hb = _lattice_matrix(9, contrast)
     ab1 = ab0.copy()
@@ -205,8 +207,8 @@ def test_preconditioned_conjugate_gradients_against_numpy(contrast, stiff):
 
     def pcg(A, max_it):
         xs = np.empty(nd)
-        its = ldl_pcg(nd, sparse.Ap, sparse.Ai, A, sparse.Lp, sparse.Li, sparse.Lx, sparse.Dinv,
-                      bs, xs, np.zeros((4, nd)), atol, max_it)  # fmt: skip
+        its = supernodal_pcg(nd, sparse.Ap, sparse.Ai, A, sparse.sn, bs, xs, np.zeros((4, nd)),
+                             atol, max_it)  # fmt: skip
         return its, xs[q]
 
     A0 = ab0[sparse.br, sparse.bk]  # the stepper's gather
