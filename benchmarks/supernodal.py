@@ -36,7 +36,6 @@ import argparse
 import functools
 import sys
 import time
-from typing import NamedTuple
 
 import fill_orderings  # benchmarks/, the script's own directory
 import numpy as np
@@ -45,7 +44,7 @@ import scipy.sparse as sp
 from ensemble.compaction import _sparse_structure
 from kernels.records import new_sparse
 from kernels.solve import PIVOT_RTOL
-from kernels.sparse import ldl_etree, ldl_factor, ldl_solve, sym_matvec
+from kernels.sparse import ldl_buffers, ldl_factor, ldl_solve, sym_matvec
 from kernels.supernodal import (
     supernodal_factor,
     supernodal_solve,
@@ -74,33 +73,6 @@ def lattice_system(width: float):
     sparse = new_sparse(2 * n, _sparse_structure(tri, n))
     sparse.Ax[:] = ab[sparse.br, sparse.bk]  # the stepper's gather
     return n, sparse
-
-
-class _Qdldl(NamedTuple):
-    """The buffers of the up-looking factor (kernels.sparse.ldl_factor) for one pattern."""
-
-    Lp: np.ndarray
-    Li: np.ndarray
-    Lx: np.ndarray
-    D: np.ndarray
-    Dinv: np.ndarray
-    Lnz: np.ndarray
-    etree: np.ndarray
-    iw: np.ndarray
-    bw: np.ndarray
-    fw: np.ndarray
-
-
-def _qdldl(ndof, Ap, Ai) -> _Qdldl:
-    etree = np.empty(ndof, np.int64)
-    Lnz = np.empty(ndof, np.int64)
-    ldl_etree(ndof, Ap, Ai, etree, Lnz, np.empty(ndof, np.int64))
-    Lp = np.zeros(ndof + 1, np.int64)
-    Lp[1:] = np.cumsum(Lnz)
-    nnz = max(int(Lp[-1]), 1)
-    return _Qdldl(Lp=Lp, Li=np.zeros(nnz, np.int64), Lx=np.zeros(nnz), D=np.zeros(ndof),
-                  Dinv=np.zeros(ndof), Lnz=Lnz, etree=etree, iw=np.zeros(3 * ndof, np.int64),
-                  bw=np.zeros(ndof, np.bool_), fw=np.zeros(ndof))  # fmt: skip
 
 
 def _ldl_args(sparse, q, ndof):
@@ -140,7 +112,7 @@ def bench(width: float) -> tuple[list[str], bool]:
     U = sp.csc_matrix((sparse.Ax, sparse.Ai, sparse.Ap), shape=(ndof, ndof))
     A = U + sp.triu(U, 1).T
     b = np.random.default_rng(0).standard_normal(ndof)
-    qd = _qdldl(ndof, sparse.Ap, sparse.Ai)
+    qd = ldl_buffers(ndof, sparse.Ap, sparse.Ai)
     args = _ldl_args(sparse, qd, ndof)
     kernels = {
         "ldl_factor (up-looking CSC)": (

@@ -23,6 +23,8 @@ marks a mechanism (kernels.solve).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from kernels._jit import kernel
@@ -48,6 +50,35 @@ def minimum_degree(n: int, edge_i: np.ndarray, edge_j: np.ndarray) -> np.ndarray
     perm_c = splu(g, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                   options={"SymmetricMode": True}).perm_c  # fmt: skip
     return np.argsort(perm_c).astype(np.int64)  # perm_c[i] is particle i's position
+
+
+class LdlBuffers(NamedTuple):
+    """The arrays of :func:`ldl_factor` and :func:`ldl_solve` for one pattern (:func:`ldl_buffers`)."""
+
+    Lp: np.ndarray  # (n + 1,) column pointers of L
+    Li: np.ndarray
+    Lx: np.ndarray
+    D: np.ndarray
+    Dinv: np.ndarray
+    Lnz: np.ndarray  # (n,) entries of each column of L below the diagonal
+    etree: np.ndarray
+    iw: np.ndarray  # (3 n,) int work
+    bw: np.ndarray  # (n,) bool work
+    fw: np.ndarray  # (n,) float work
+
+
+def ldl_buffers(n: int, Ap: np.ndarray, Ai: np.ndarray) -> LdlBuffers:
+    """:func:`ldl_factor`'s arrays for the upper triangle ``(Ap, Ai)``, its symbolic step done
+    (:func:`ldl_etree`)."""
+    etree = np.empty(n, np.int64)
+    Lnz = np.empty(n, np.int64)
+    ldl_etree(n, Ap, Ai, etree, Lnz, np.empty(n, np.int64))
+    Lp = np.zeros(n + 1, np.int64)
+    Lp[1:] = np.cumsum(Lnz)
+    nnz = max(int(Lp[-1]), 1)
+    return LdlBuffers(Lp=Lp, Li=np.zeros(nnz, np.int64), Lx=np.zeros(nnz), D=np.zeros(n),
+                      Dinv=np.zeros(n), Lnz=Lnz, etree=etree, iw=np.zeros(3 * n, np.int64),
+                      bw=np.zeros(n, np.bool_), fw=np.zeros(n))  # fmt: skip
 
 
 @kernel

@@ -330,19 +330,12 @@ def _amalgamate(fs_ptr, etree, Lnz, nrelax, zrelax):
 def _supernode_rows(n, Ap, Ai, super_ptr, snode, sparent):
     """Each supernode's rows (its columns, then the structure of L below them, ascending): row ``j``
     of ``L`` holds the supernodes of the row subtree of ``j`` (Davis 2006, ch. 4.2), walked up the
-    supernodal tree from each ``i`` with ``A[i, j] != 0`` to ``j``'s own supernode. Two passes: the
-    counts, then the rows."""
+    supernodal tree from each ``i`` with ``A[i, j] != 0`` to ``j``'s own supernode. Two passes of
+    :func:`_row_subtrees`: the counts, then the rows."""
     ns = super_ptr.shape[0] - 1
     mark = np.full(ns, -1, np.int64)
     cnt = np.zeros(ns, np.int64)
-    for j in range(n):
-        sj = snode[j]
-        for p in range(Ap[j], Ap[j + 1]):
-            s = snode[Ai[p]]
-            while s != sj and mark[s] != j:
-                mark[s] = j
-                cnt[s] += 1
-                s = sparent[s]
+    _row_subtrees(n, Ap, Ai, snode, sparent, mark, cnt, cnt[:0], False)
     rows_ptr = np.zeros(ns + 1, np.int64)
     for s in range(ns):
         rows_ptr[s + 1] = rows_ptr[s] + (super_ptr[s + 1] - super_ptr[s]) + cnt[s]
@@ -355,16 +348,25 @@ def _supernode_rows(n, Ap, Ai, super_ptr, snode, sparent):
             rows[k] = c
             k += 1
         fill[s] = k
+    _row_subtrees(n, Ap, Ai, snode, sparent, mark, fill, rows, True)
+    return rows_ptr, rows
+
+
+@kernel
+def _row_subtrees(n, Ap, Ai, snode, sparent, mark, at, rows, write):
+    """For each row ``j``, the supernodes of its row subtree (each once, ``mark``): ``at[s]`` counts
+    them, and with ``write`` ``rows[at[s]] = j`` first (``at`` then each supernode's next free
+    place)."""
     for j in range(n):
         sj = snode[j]
         for p in range(Ap[j], Ap[j + 1]):
             s = snode[Ai[p]]
             while s != sj and mark[s] != j:
                 mark[s] = j
-                rows[fill[s]] = j
-                fill[s] += 1
+                if write:
+                    rows[at[s]] = j
+                at[s] += 1
                 s = sparent[s]
-    return rows_ptr, rows
 
 
 @kernel

@@ -16,7 +16,7 @@ from numba.core.runtime import _nrt_python, rtsys
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from kernels.solve import PIVOT_RTOL
-from kernels.sparse import ldl_etree, ldl_factor, ldl_solve, minimum_degree
+from kernels.sparse import ldl_buffers, ldl_etree, ldl_factor, ldl_solve, minimum_degree
 from kernels.supernodal import (
     supernodal_factor,
     supernodal_solve,
@@ -40,23 +40,16 @@ def _upper(A) -> tuple:
 
 def _ldl(n, Ap, Ai, Ax):
     """kernels.sparse's factor of the upper triangle: ``(bad, D, solve)``."""
-    etree = np.empty(n, np.int64)
-    Lnz = np.empty(n, np.int64)
-    ldl_etree(n, Ap, Ai, etree, Lnz, np.empty(n, np.int64))
-    Lp = np.zeros(n + 1, np.int64)
-    Lp[1:] = np.cumsum(Lnz)
-    nnz = max(int(Lp[-1]), 1)
-    Li, Lx = np.zeros(nnz, np.int64), np.zeros(nnz)
-    D, Dinv = np.zeros(n), np.zeros(n)
-    bad = ldl_factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, etree, np.zeros(3 * n, np.int64),
-                     np.zeros(n, np.bool_), np.zeros(n), PIVOT_RTOL)  # fmt: skip
+    q = ldl_buffers(n, Ap, Ai)
+    bad = ldl_factor(n, Ap, Ai, Ax, q.Lp, q.Li, q.Lx, q.D, q.Dinv, q.Lnz, q.etree, q.iw, q.bw,
+                     q.fw, PIVOT_RTOL)  # fmt: skip
 
     def solve(b):
         x = np.array(b, dtype=float)
-        ldl_solve(n, Lp, Li, Lx, Dinv, x)
+        ldl_solve(n, q.Lp, q.Li, q.Lx, q.Dinv, x)
         return x
 
-    return bad, D, solve
+    return bad, q.D, solve
 
 
 def _sn(n, Ap, Ai, Ax, **kw):
