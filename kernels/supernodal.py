@@ -60,6 +60,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from kernels._jit import compiled_only, kernel
 from kernels.sparse import ldl_etree, sym_matvec
@@ -456,6 +457,17 @@ def supernodal_factor(sn, Ax, rtol):
 # otherwise keeps LLVM from vectorising them (measured: 4 x on the solve's dense loops).
 
 
+@njit(cache=True, inline="always")
+def _supernode(sn, J):
+    """Supernode ``J``: its first column ``f``, width ``w``, first place in ``rows`` ``r0``, rows
+    ``m`` and its dense block (column-major ``m x w``, a view of ``sn.Lx``)."""
+    f = sn.super_ptr[J]
+    w = sn.super_ptr[J + 1] - f
+    r0 = sn.rows_ptr[J]
+    m = sn.rows_ptr[J + 1] - r0
+    return f, w, r0, m, sn.Lx[sn.blk_ptr[J] : sn.blk_ptr[J] + m * w]
+
+
 @compiled_only(fastmath=_FAST)
 def _sn_update(sn, K, end, base, m):
     """Subtract supernode ``K``'s update ``L_K[r, :] D_K L_K[c, :]^T`` from the current supernode's
@@ -464,11 +476,7 @@ def _sn_update(sn, K, end, base, m):
     scattered through relative indices (Ng and Peyton 1993); then link ``K`` to the next supernode
     it updates."""
     Lx = sn.Lx
-    fK = sn.super_ptr[K]
-    wK = sn.super_ptr[K + 1] - fK
-    r0K = sn.rows_ptr[K]
-    mK = sn.rows_ptr[K + 1] - r0K
-    blk = Lx[sn.blk_ptr[K] : sn.blk_ptr[K] + mK * wK]
+    fK, wK, r0K, mK, blk = _supernode(sn, K)
     p = sn.nextrow[K]
     q = p
     while q < mK and sn.rows[r0K + q] < end:
@@ -626,11 +634,7 @@ def supernodal_solve(sn, x):
     for k in range(n):
         y[k] = x[perm[k]]
     for J in range(ns):  # forward: L z = y
-        f = sn.super_ptr[J]
-        w = sn.super_ptr[J + 1] - f
-        r0 = sn.rows_ptr[J]
-        m = sn.rows_ptr[J + 1] - r0
-        blk = sn.Lx[sn.blk_ptr[J] : sn.blk_ptr[J] + m * w]
+        f, w, r0, m, blk = _supernode(sn, J)
         yd = y[f : f + w]
         for c in range(w - 1):
             yc = yd[c]
@@ -646,11 +650,7 @@ def supernodal_solve(sn, x):
     for k in range(n):
         y[k] *= sn.Dinv[perm[k]]
     for J in range(ns - 1, -1, -1):  # backward: L^T x = z
-        f = sn.super_ptr[J]
-        w = sn.super_ptr[J + 1] - f
-        r0 = sn.rows_ptr[J]
-        m = sn.rows_ptr[J + 1] - r0
-        blk = sn.Lx[sn.blk_ptr[J] : sn.blk_ptr[J] + m * w]
+        f, w, r0, m, blk = _supernode(sn, J)
         yd = y[f : f + w]
         if m > w:
             rr = sn.rows[r0 + w : r0 + m]
