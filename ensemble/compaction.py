@@ -28,8 +28,7 @@ from kernels import stepper as S
 from kernels.contact import envelope_table
 from kernels.lattice import delaunay_still_valid
 from kernels.laws import BAR_NONE, bar_force, geometric_types
-from kernels.sparse import band_pattern, minimum_degree
-from kernels.supernodal import supernodal_symbolic
+from kernels.sparse import band_pattern, ldl_etree, minimum_degree
 
 __all__ = [
     "CompactionResult",
@@ -210,14 +209,14 @@ class _Lattice:
             # the one before while its fill stays within ORDER_SLACK of a fresh order's
             if prev is not None and prev.order is not None:
                 sparse = _sparse_structure(tri, n, prev.order)
-                if sparse[5].Lnz.sum() <= ORDER_SLACK * prev.order_fill:
+                if sparse[6].sum() <= ORDER_SLACK * prev.order_fill:
                     self.order, self.order_fill = prev.order, prev.order_fill
                 else:
                     sparse = None
             if sparse is None:
                 self.order = minimum_degree(n, tri.edge_i, tri.edge_j)
                 sparse = _sparse_structure(tri, n, self.order)
-                self.order_fill = int(sparse[5].Lnz.sum())
+                self.order_fill = int(sparse[6].sum())
         shared = bands.get(DIM * n, int(tri.hb)) if sparse is not None and bands is not None else None
         self.work = R.new_work(DIM * n, tri.hb, shared)
         # None on a small lattice: run_steps is then compiled without the sparse path
@@ -303,12 +302,17 @@ def _call_run_steps(lat: _Lattice, args: tuple, entries: dict) -> int:
 
 def _sparse_structure(tri: Triangulation, n: int, order: np.ndarray | None = None) -> tuple:
     """The sparse factor's symbolic structure for one triangulation in the particle order ``order``
-    (kernels.sparse; None: its own minimum-degree order): the pattern and its supernodes
-    (kernels.supernodal; ``Lnz.sum()`` the entries of L, the order's fill)."""
+    (kernels.sparse; None: its own minimum-degree order): the pattern, its elimination tree and
+    the column counts of L (``Lnz.sum()``: the order's fill). The supernodes follow in
+    kernels.records.new_sparse, only for an order that is kept."""
     if order is None:
         order = minimum_degree(n, tri.edge_i, tri.edge_j)
     Ap, Ai, br, bk, q = band_pattern(tri.edge_i, tri.edge_j, tri.perm, int(tri.hb), DIM, order)
-    return Ap, Ai, br, bk, q, supernodal_symbolic(DIM * n, Ap, Ai)
+    ndof = DIM * n
+    etree = np.empty(ndof, np.int64)
+    Lnz = np.empty(ndof, np.int64)
+    ldl_etree(ndof, Ap, Ai, etree, Lnz, np.empty(ndof, np.int64))
+    return Ap, Ai, br, bk, q, etree, Lnz
 
 
 def compact(cfg: Config, packing: Packing, progress: bool = False) -> CompactionResult:

@@ -29,6 +29,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from kernels.supernodal import supernodal_symbolic
+
 # no wall: a free degree of freedom (Contacts.support, Contacts.virtual)
 NO_WALL = -1
 
@@ -413,10 +415,12 @@ def new_work(ndof: int, hb: int, bands=None) -> Work:
 
 
 def new_sparse(ndof: int, structure) -> Sparse:
-    """The sparse factor's buffers for a large lattice; ``structure``: ``(Ap, Ai, br, bk, q, sn)``,
-    the pattern of kernels.sparse.band_pattern and its kernels.supernodal.Supernodes
-    (ensemble.compaction._sparse_structure)."""
-    Ap, Ai, br, bk, q, sn = structure
+    """The sparse factor's buffers for a large lattice; ``structure``: ``(Ap, Ai, br, bk, q, etree,
+    Lnz)``, the pattern of kernels.sparse.band_pattern with its elimination tree and column counts
+    (ensemble.compaction._sparse_structure), from which the supernodes are built
+    (kernels.supernodal.supernodal_symbolic)."""
+    Ap, Ai, br, bk, q, etree, Lnz = structure
+    sn = supernodal_symbolic(ndof, Ap, Ai, etree=etree, Lnz=Lnz)
     qi = np.empty_like(q)
     qi[q] = np.arange(ndof)
     return Sparse(

@@ -118,18 +118,20 @@ class Supernodes(NamedTuple):
 
 
 def supernodal_symbolic(n, Ap, Ai, relax: bool = True, postorder: bool = True, nrelax=NRELAX,
-                        zrelax=ZRELAX) -> Supernodes:  # fmt: skip
+                        zrelax=ZRELAX, etree=None, Lnz=None) -> Supernodes:  # fmt: skip
     """The symbolic factor of the upper triangle ``(Ap, Ai)`` (CSC, diagonal included, rows
     ascending in each column), in its own fill-reducing order up to a postorder of its elimination
     tree (``postorder=False``: exactly its order; few supernodes are then contiguous with their
     parents), with relaxed amalgamation (CHOLMOD's rule, module docstring) unless ``relax`` is False
-    (fundamental supernodes only)."""
+    (fundamental supernodes only). ``etree`` and ``Lnz``: the pattern's elimination tree and column
+    counts of :func:`kernels.sparse.ldl_etree` if the caller has them (read, not changed)."""
     n = int(n)
     Ap = np.ascontiguousarray(Ap, np.int64)
     Ai = np.ascontiguousarray(Ai, np.int64)
-    etree0 = np.empty(n, np.int64)
-    Lnz0 = np.empty(n, np.int64)
-    ldl_etree(n, Ap, Ai, etree0, Lnz0, np.empty(n, np.int64))
+    if etree is None or Lnz is None:
+        etree, Lnz = np.empty(n, np.int64), np.empty(n, np.int64)
+        ldl_etree(n, Ap, Ai, etree, Lnz, np.empty(n, np.int64))
+    etree0, Lnz0 = etree, Lnz
     if postorder:
         # the heaviest child last, next to its parent (cholmod_postorder's weights: column counts)
         perm = _postorder(etree0, np.argsort(Lnz0, kind="stable"))
